@@ -1,0 +1,149 @@
+"""Reading and validating the YAML files under ``config/``.
+
+Every error names the file and the dotted key that is wrong, so that an operator can fix the file without reading
+code: ``config/hexapod.yaml: hexapod.actuator.stroke: expected a number > 0, got -0.475``.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import yaml
+
+__all__ = ["ConfigError", "Section", "load_yaml", "config_dir"]
+
+
+class ConfigError(ValueError):
+    """A configuration file is missing, malformed, or holds a value out of range."""
+
+
+def config_dir() -> Path:
+    """The ``config/`` folder of the source tree, or the installed share folder under colcon."""
+    here = Path(__file__).resolve().parent
+    for cand in (here.parent / "config", here.parent.parent / "share" / "hexapod_ros" / "config"):
+        if cand.is_dir():
+            return cand
+    try:  # installed by colcon: <prefix>/share/hexapod_ros/config
+        from ament_index_python.packages import get_package_share_directory
+
+        return Path(get_package_share_directory("hexapod_ros")) / "config"
+    except Exception as exc:  # pragma: no cover - only without a source tree or a ROS install
+        raise ConfigError(f"cannot find the hexapod_ros config/ folder ({exc})") from exc
+
+
+def load_yaml(path: str | Path) -> "Section":
+    """Load a YAML mapping from ``path`` as a :class:`Section`, with errors naming the file."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from exc
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark else ""
+        raise ConfigError(f"{path}: malformed YAML{where}: {getattr(exc, 'problem', exc)}") from exc
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{path}: expected a mapping at the top level, got {type(data).__name__}")
+    return Section(data, str(path), "")
+
+
+class Section:
+    """A mapping from a config file with typed, validating getters.
+
+    ``where`` is the file name and ``prefix`` the dotted path of this section, used in every error message.
+    """
+
+    def __init__(self, data: Mapping[str, Any], where: str = "<config>", prefix: str = ""):
+        if not isinstance(data, Mapping):
+            raise ConfigError(f"{where}: {prefix or '<top>'}: expected a mapping, got {type(data).__name__}")
+        self.data = data
+        self.where = where
+        self.prefix = prefix
+
+    def _key(self, key: str) -> str:
+        return f"{self.prefix}.{key}" if self.prefix else key
+
+    def error(self, key: str, msg: str) -> ConfigError:
+        return ConfigError(f"{self.where}: {self._key(key)}: {msg}")
+
+    def has(self, key: str) -> bool:
+        return key in self.data and self.data[key] is not None
+
+    def raw(self, key: str, default: Any = ...) -> Any:
+        if key not in self.data or self.data[key] is None:
+            if default is ...:
+                raise self.error(key, "missing (required)")
+            return default
+        return self.data[key]
+
+    def section(self, key: str, optional: bool = False) -> "Section | None":
+        if optional and not self.has(key):
+            return None
+        value = self.raw(key)
+        if not isinstance(value, Mapping):
+            raise self.error(key, f"expected a mapping, got {type(value).__name__}")
+        return Section(value, self.where, self._key(key))
+
+    def number(self, key: str, default: Any = ..., *, gt: float | None = None, ge: float | None = None,
+               lt: float | None = None, le: float | None = None) -> float:
+        value = self.raw(key, default)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self.error(key, f"expected a number, got {value!r}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise self.error(key, f"expected a finite number, got {value!r}")
+        for bound, ok, word in ((gt, lambda b: value > b, ">"), (ge, lambda b: value >= b, ">="),
+                                (lt, lambda b: value < b, "<"), (le, lambda b: value <= b, "<=")):
+            if bound is not None and not ok(bound):
+                raise self.error(key, f"expected a number {word} {bound:g}, got {value:g}")
+        return value
+
+    def integer(self, key: str, default: Any = ..., *, ge: int | None = None) -> int:
+        value = self.raw(key, default)
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise self.error(key, f"expected a whole number, got {value!r}")
+        if ge is not None and value < ge:
+            raise self.error(key, f"expected a whole number >= {ge}, got {value}")
+        return int(value)
+
+    def string(self, key: str, default: Any = ..., choices: Sequence[str] | None = None) -> str:
+        value = self.raw(key, default)
+        if not isinstance(value, str):
+            raise self.error(key, f"expected a string, got {value!r}")
+        if choices is not None and value not in choices:
+            raise self.error(key, f"expected one of {', '.join(choices)}, got {value!r}")
+        return value
+
+    def boolean(self, key: str, default: Any = ...) -> bool:
+        value = self.raw(key, default)
+        if not isinstance(value, bool):
+            raise self.error(key, f"expected true or false, got {value!r}")
+        return value
+
+    def vector(self, key: str, length: int, default: Any = ...) -> tuple[float, ...]:
+        value = self.raw(key, default)
+        if (not isinstance(value, Sequence) or isinstance(value, str) or len(value) != length
+                or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value)):
+            raise self.error(key, f"expected a list of {length} numbers, got {value!r}")
+        if not all(math.isfinite(float(v)) for v in value):
+            raise self.error(key, f"expected finite numbers, got {value!r}")
+        return tuple(float(v) for v in value)
+
+    def matrix(self, key: str, rows: int, cols: int, default: Any = ...) -> tuple[tuple[float, ...], ...]:
+        value = self.raw(key, default)
+        if not isinstance(value, Sequence) or isinstance(value, str) or len(value) != rows:
+            raise self.error(key, f"expected {rows} rows of {cols} numbers, got {value!r}")
+        out = []
+        for i, row in enumerate(value):
+            out.append(Section({"row": row}, self.where, self._key(f"{key}[{i}]")).vector("row", cols))
+        return tuple(out)
+
+    def check_unknown(self, known: Sequence[str]) -> None:
+        """Reject keys this section does not know: a typo must not silently fall back to a default."""
+        unknown = sorted(set(self.data) - set(known))
+        if unknown:
+            raise ConfigError(f"{self.where}: {self.prefix or '<top>'}: unknown key(s) {', '.join(map(str, unknown))}"
+                              f" (known: {', '.join(known)})")
