@@ -3,6 +3,8 @@
     hexapod-plan workspace [--json]             range of each DOF from home and what limits it (paper, Table 2)
     hexapod-plan check FILE [--json]            check a trajectory (.csv, .npz) or a pose sequence (.yaml)
     hexapod-plan move FILE.yaml --out OUT.csv   plan minimum-jerk moves through a pose sequence, check, write
+    hexapod-plan sine --dof x --amplitude 0.05 --frequency 1 --periods 15 --out OUT.csv
+                                                a single-frequency test (paper, Table 1) with smooth ramps
 
 Exit status: 0 safe, 1 refused by the safety check, 2 bad input (the message says what is wrong).
 """
@@ -49,6 +51,29 @@ def _workspace(args, hexapod, datum, table) -> int:
     return 0
 
 
+def sine_trajectory(dof: str, amplitude: float, frequency: float, periods: int, ramp: float, rate: float):
+    """amplitude * sin(2 pi f t) in one DOF for whole periods, faded in and out over ``ramp`` seconds by a quintic
+    (C2) envelope so that the platform starts and stops at rest."""
+    for name, v in (("amplitude", amplitude), ("frequency", frequency), ("ramp", ramp), ("rate", rate)):
+        if not np.isfinite(v) or (v <= 0 if name != "ramp" else v < 0):
+            raise ValueError(f"--{name}: expected a positive number, got {v}")
+    if periods < 1:
+        raise ValueError(f"--periods: expected at least 1, got {periods}")
+    if frequency >= rate / 2:
+        raise ValueError(f"--frequency {frequency} Hz is not below the Nyquist frequency {rate / 2} Hz")
+    n_ramp = int(round(ramp * rate))
+    n = int(round(periods / frequency * rate))
+    t = np.arange(n + 2 * n_ramp + 1) / rate
+    env = np.ones(t.size)
+    if n_ramp:
+        u = np.arange(n_ramp) / n_ramp
+        env[:n_ramp] = u ** 3 * (10 - 15 * u + 6 * u ** 2)
+        env[-n_ramp:] = env[:n_ramp][::-1]
+    P = np.zeros((t.size, 6))
+    P[:, DOFS.index(dof)] = amplitude * env * np.sin(2 * np.pi * frequency * (t - n_ramp / rate))
+    return t, P
+
+
 def _report(args, report) -> int:
     print(report.to_json() if args.json else report.table())
     return 0 if report.passed else 1
@@ -70,6 +95,16 @@ def main(argv=None) -> int:
     m.add_argument("--rate", type=float, default=1000.0, help="sample rate, Hz (default 1000)")
     m.add_argument("--json", action="store_true")
     _common(m)
+    sn = sub.add_parser("sine", help="write a single-frequency trajectory with ramps (the monotone surge test)")
+    sn.add_argument("--dof", choices=DOFS, default="x")
+    sn.add_argument("--amplitude", type=float, required=True, help="m or rad")
+    sn.add_argument("--frequency", type=float, required=True, help="Hz")
+    sn.add_argument("--periods", type=int, default=15)
+    sn.add_argument("--ramp", type=float, default=1.0, help="ramp-in and ramp-out time, s (default 1)")
+    sn.add_argument("--rate", type=float, default=1000.0, help="sample rate, Hz (default 1000)")
+    sn.add_argument("--out", required=True)
+    sn.add_argument("--json", action="store_true")
+    _common(sn)
     args = ap.parse_args(argv)
     try:
         hexapod = load_hexapod(args.config)
@@ -80,6 +115,16 @@ def main(argv=None) -> int:
         table = None if args.no_clearance else table_for_hexapod(hexapod, progress=not args.quiet)
         if args.cmd == "workspace":
             return _workspace(args, hexapod, datum, table)
+        if args.cmd == "sine":
+            t, P = sine_trajectory(args.dof, args.amplitude, args.frequency, args.periods, args.ramp, args.rate)
+            report = check_trajectory(hexapod, t, P, datum_in_platform=datum, payload=payload, clearance_table=table)
+            if not report.passed:
+                print(report.table(), file=sys.stderr)
+                print("nothing written: the trajectory is not safe", file=sys.stderr)
+                return 1
+            write_csv(args.out, t, P)
+            print(f"wrote {args.out}: {t.size} samples, {t[-1]:.3f} s", file=sys.stderr)
+            return _report(args, report)
         traj = read_trajectory_file(args.file)
         if args.cmd == "move" or isinstance(traj, PoseSequence):
             if not isinstance(traj, PoseSequence):

@@ -72,25 +72,31 @@ def leg_force_matrix(lhat: np.ndarray, r: np.ndarray) -> np.ndarray:
     return np.concatenate([top, bottom], axis=0)
 
 
-def solve_leg_forces(T: np.ndarray, load: np.ndarray, precondition: np.ndarray | None = None) -> np.ndarray:
+def solve_leg_forces(T: np.ndarray, load: np.ndarray, precondition: np.ndarray | None = None,
+                     min_pivot: float = 0.05) -> np.ndarray:
     """Solve eq. 8, T_L F = load, for many poses at once.
 
     ``T`` is (6, 6, N) as :func:`leg_force_matrix` lays it out and ``load`` (N, 6). Gaussian elimination runs on whole
     arrays of poses (a 6 x 6 LAPACK call per pose costs more than the arithmetic). ``precondition`` (6, 6), the
     inverse of T_L at home, is applied to both sides first so that the system is close to the identity and needs no
-    pivoting; any pose whose residual is not small is solved again with LAPACK's pivoting solver. Returns (N, 6).
+    pivoting; any pose where a pivot falls below ``min_pivot`` (in the preconditioned, near-identity system) is
+    solved again with LAPACK's pivoting solver. Returns (N, 6).
     """
     A = np.array(T, dtype=float, copy=True)
     b = np.ascontiguousarray(np.asarray(load, dtype=float).T)
     if precondition is not None:
         A = np.tensordot(precondition, A, axes=(1, 0))
         b = precondition @ b
-    A0 = A.copy()
-    b0 = b.copy()
+    else:
+        min_pivot = 0.0  # no scale to judge pivots by: only exact zeros are caught
+    A0 = A.copy() if precondition is None else None
     n = 6
+    worst = np.full(A.shape[2], np.inf)
     with np.errstate(divide="ignore", invalid="ignore"):
         for k in range(n):
-            inv = 1.0 / A[k, k]
+            piv = A[k, k]
+            np.minimum(worst, np.abs(piv), out=worst)
+            inv = 1.0 / piv
             for i in range(k + 1, n):
                 f = A[i, k] * inv
                 A[i, k + 1:] -= f[None, :] * A[k, k + 1:]
@@ -101,10 +107,12 @@ def solve_leg_forces(T: np.ndarray, load: np.ndarray, precondition: np.ndarray |
             for j in range(k + 1, n):
                 acc -= A[k, j] * x[j]
             x[k] = acc / A[k, k]
-    resid = np.einsum("ijn,jn->in", A0, x) - b0
-    scale = np.abs(b0).max(axis=0) + np.abs(x).max(axis=0) * np.abs(A0).max(axis=(0, 1)) + 1e-300
-    bad = ~(np.abs(resid).max(axis=0) <= 1e-9 * scale)
+    bad = ~(worst > min_pivot) | ~np.isfinite(x).all(axis=0)
     if bad.any():
         idx = np.flatnonzero(bad)
-        x[:, idx] = np.linalg.solve(A0[:, :, idx].transpose(2, 0, 1), b0[:, idx].T[..., None])[..., 0].T
+        M = (np.tensordot(precondition, T[:, :, idx], axes=(1, 0)) if precondition is not None else A0[:, :, idx])
+        rhs = np.asarray(load, dtype=float)[idx]
+        if precondition is not None:
+            rhs = rhs @ precondition.T
+        x[:, idx] = np.linalg.solve(M.transpose(2, 0, 1), rhs[..., None])[..., 0].T
     return x.T

@@ -73,8 +73,8 @@ class Hexapod:
     cd_normal: np.ndarray
     platform_home_z: float
     actuator: Actuator
-    ab_max_angle: float  # rad, either axis of a base U-joint
-    cd_max_angle: float  # rad, either axis of a platform U-joint
+    ab_max_angle: np.ndarray  # (2,) rad: largest angle about the first and the second axis of a base U-joint
+    cd_max_angle: np.ndarray  # (2,) rad: the same for a platform U-joint
     yoke: Mapping[str, float]
     min_clearance: float  # m, smallest allowed yoke-to-yoke distance
     clearance_step_deg: float
@@ -116,6 +116,14 @@ def _first_axes(angles: np.ndarray, angle_to_edge: float) -> np.ndarray:
     radial = np.stack([np.cos(angles), np.sin(angles), np.zeros(6)], axis=1)
     sign = np.array([1.0, -1.0] * 3)[:, None]
     return np.cos(angle_to_edge) * tangent + sign * np.sin(angle_to_edge) * radial
+
+
+def _axis_limits(sec: Section, key: str) -> np.ndarray:
+    """[first axis, second axis] angle limits of a U-joint, degrees in the file, radians out; both in (0, 90)."""
+    lim = np.array(sec.vector(key, 2))
+    if not ((lim > 0) & (lim < 90)).all():
+        raise sec.error(key, f"expected two angles between 0 and 90 degrees, got {lim.tolist()}")
+    return np.radians(lim)
 
 
 def hexapod_from_section(s: Section) -> Hexapod:
@@ -183,8 +191,8 @@ def hexapod_from_section(s: Section) -> Hexapod:
         cd_normal=np.array([0.0, 0.0, -side_ab]),
         platform_home_z=home_z,
         actuator=actuator,
-        ab_max_angle=np.radians(uj.number("base_max_angle_deg", gt=0, lt=90)),
-        cd_max_angle=np.radians(uj.number("platform_max_angle_deg", gt=0, lt=90)),
+        ab_max_angle=_axis_limits(uj, "base_max_angle_deg"),
+        cd_max_angle=_axis_limits(uj, "platform_max_angle_deg"),
         yoke=yoke_dims,
         min_clearance=cl.number("min_clearance", ge=0),
         clearance_step_deg=cl.number("table_step_deg", gt=0, le=5),

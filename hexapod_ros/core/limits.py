@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -153,54 +154,92 @@ def pose_derivatives(times: np.ndarray, poses: np.ndarray, pad: int = 2):
     return v[pad:-pad], a[pad:-pad]
 
 
-def motion_arrays(datum: Datum, poses, pose_dot, pose_ddot, *, loads=(), external_wrench=None,
-                  clearance_table=None, precondition=None):
-    """Everything "Simulate Motions" computes for a block of poses, as arrays (paper, figure 4).
+def _block(datum: Datum, P, V, A, loads=(), external_wrench=None, clearance_table=None, precondition=None,
+           forces: bool = True):
+    """The per-sample kernel of "Simulate Motions" for a block of N poses (paper, figure 4).
 
-    Returns a dict: ``lengths``, ``speed``, ``acceleration``, ``force`` (N, 6); ``ab``, ``cd`` (N, 6, 2) joint
-    angles; ``clearance`` (N, 12) yoke clearances (AB joints then CD joints; absent without a table).
-    ``loads`` is a sequence of (mass, cg (3,) relative to the datum in datum axes, inertia (3, 3) at the cg).
+    Works on (N, 6) arrays of one quantity per actuator, with elementwise numpy only (no 3-vector inner loops),
+    because that is what makes a 200,000-pose check take a fraction of a second. ``V`` and ``A`` are the poses'
+    first and second time derivatives. Returns ``lengths`` (N, 6); ``ab``, ``cd`` (N, 6, 2) the (alpha, beta)
+    angles of every base and platform U-joint; ``force`` (N, 6) the actuator forces of eq. 8 (positive in
+    tension); ``clearance`` (N, 12) the yoke clearances, AB joints then CD joints (only with a table).
     """
-    P = poses
-    R = rotation_matrix(P[:, 3:])
-    r = np.matmul(R, datum.s.T).transpose(0, 2, 1)  # (N, 6, 3): joints relative to the datum
-    legs = r + P[:, None, :3] - datum.b[None]
-    L = np.sqrt(np.einsum("nij,nij->ni", legs, legs))
-    lhat = legs / L[..., None]
-    w = angular_velocity(P[:, 3:], pose_dot[:, 3:])
-    al = angular_acceleration(P[:, 3:], pose_dot[:, 3:], pose_ddot[:, 3:])
-    wxr = np.cross(w[:, None, :], r)
-    q = pose_dot[:, None, :3] + wxr
-    acc = pose_ddot[:, None, :3] + np.cross(al[:, None, :], r) + np.cross(w[:, None, :], wxr)
-    ldot = np.einsum("nij,nij->ni", lhat, q)
-    lddot = np.einsum("nij,nij->ni", lhat, acc) + (np.einsum("nij,nij->ni", q, q) - ldot ** 2) / L
+    n = P.shape[0]
+    Pt = np.ascontiguousarray(P.T)
+    x, y, z, ro, pi, ya = Pt
+    cr, sr, cp, sp, cy, sy = np.cos(ro), np.sin(ro), np.cos(pi), np.sin(pi), np.cos(ya), np.sin(ya)
+    # eq. 5
+    R = np.empty((3, 3, n))
+    R[0, 0] = cy * cp
+    R[0, 1] = cy * sr * sp - sy * cr
+    R[0, 2] = cr * cy * sp + sy * sr
+    R[1, 0] = sy * cp
+    R[1, 1] = sy * sr * sp + cy * cr
+    R[1, 2] = sy * sp * cr - cy * sr
+    R[2, 0] = -sp
+    R[2, 1] = cp * sr
+    R[2, 2] = cr * cp
+    Rc = R[:, :, :, None]  # (3, 3, N, 1) against (6,) joint columns
+    s = datum.s.T  # (3, 6)
+    # r_i = R s_i, the platform joints relative to the datum (datum home axes): (3, N, 6)
+    r = Rc[:, 0] * s[0] + Rc[:, 1] * s[1] + Rc[:, 2] * s[2]
+    # eq. 6: l_i = R s_i + x - b_i
+    leg = r + (Pt[:3, :, None] - datum.b.T[:, None, :])
+    L = np.sqrt(leg[0] * leg[0] + leg[1] * leg[1] + leg[2] * leg[2])
+    u = leg / L  # unit vectors base -> platform, (3, N, 6)
 
-    # U-joint angles (paper, "Joint Kinematics"): components of the actuator direction in each joint's frame.
-    u_ab, n_ab = datum.ab_axis, datum.ab_normal
-    w_ab = np.cross(n_ab, u_ab)
-    ab = np.stack([np.arctan2(-np.einsum("nij,ij->ni", lhat, w_ab), lhat @ n_ab),
-                   np.arcsin(np.clip(np.einsum("nij,ij->ni", lhat, u_ab), -1, 1))], axis=-1)
-    # platform joints: the frame turns with the platform; express -lhat in platform (datum) axes instead.
-    lp = -np.matmul(lhat, R)  # rows: R^T (-l_hat_i)
-    u_cd, n_cd = datum.cd_axis, datum.cd_normal
-    w_cd = np.cross(n_cd, u_cd)
-    cd = np.stack([np.arctan2(-np.einsum("nij,ij->ni", lp, w_cd), lp @ n_cd),
-                   np.arcsin(np.clip(np.einsum("nij,ij->ni", lp, u_cd), -1, 1))], axis=-1)
+    # U-joint angles (paper, "Joint Kinematics"): the actuator direction's components in each joint's frame.
+    def angles(d, axis, normal):  # d (3, N, 6); axis (3, 6) or (3, N, 6); normal (3,) or (3, N, 6)
+        w = np.cross(normal[:, None], axis, axis=0)
+        cx = d[0] * axis[0] + d[1] * axis[1] + d[2] * axis[2]
+        cw = d[0] * w[0] + d[1] * w[1] + d[2] * w[2]
+        cz = d[0] * normal[0] + d[1] * normal[1] + d[2] * normal[2]
+        return np.stack([np.arctan2(-cw, cz), np.arcsin(np.clip(cx, -1.0, 1.0))], axis=-1)
 
-    # Eqs. 7-8: loads about the datum in the datum's home axes.
-    g = datum.M.T @ np.array([0.0, 0.0, -GRAVITY])
-    wrench = np.zeros((P.shape[0], 6))
-    for mass, cg, inertia in loads:
-        wrench += rigid_body_load(mass, cg, inertia, R, w, al, pose_ddot[:, :3], g)
-    if external_wrench is not None:
-        wrench += external_wrench
-    force = solve_leg_forces(leg_force_matrix(lhat, r), wrench, precondition)
+    ab = angles(u, datum.ab_axis.T, datum.ab_normal)
+    # platform joints turn with the platform: express -l_hat in datum (platform) axes, -R^T l_hat
+    up = -(R[0][:, :, None] * u[0] + R[1][:, :, None] * u[1] + R[2][:, :, None] * u[2])
+    cd = angles(up, datum.cd_axis.T, datum.cd_normal)
 
-    out = dict(lengths=L, speed=ldot, acceleration=lddot, force=force, ab=ab, cd=cd)
+    # eqs. 7-8: the load on the platform about the datum, in the datum's home axes
+    out = dict(lengths=L, ab=ab, cd=cd)
     if clearance_table is not None:
         out["clearance"] = np.concatenate([clearance_table.lookup(ab[..., 0], ab[..., 1]),
                                            clearance_table.lookup(cd[..., 0], cd[..., 1])], axis=1)
+    if not forces:
+        return out
+    wrench = np.zeros((6, n))
+    if loads:
+        w_, al = angular_velocity(P[:, 3:], V[:, 3:]).T, angular_acceleration(P[:, 3:], V[:, 3:], A[:, 3:]).T
+        g = datum.M.T @ np.array([0.0, 0.0, -GRAVITY])
+        for mass, cg, inertia in loads:
+            rc = R[:, 0] * cg[0] + R[:, 1] * cg[1] + R[:, 2] * cg[2]  # (3, N)
+            wr = np.cross(w_, rc, axis=0)
+            a_cg = A[:, :3].T + np.cross(al, rc, axis=0) + np.cross(w_, wr, axis=0)
+            f = mass * (g[:, None] - a_cg)
+            # inertia terms in body axes: M_b = I alpha_b + omega_b x I omega_b, then back with R
+            wb = np.einsum("jin,jn->in", R, w_)
+            alb = np.einsum("jin,jn->in", R, al)
+            Iw = inertia @ wb
+            mb = inertia @ alb + np.cross(wb, Iw, axis=0)
+            m = np.cross(rc, f, axis=0) - np.einsum("ijn,jn->in", R, mb)
+            wrench[:3] += f
+            wrench[3:] += m
+    if external_wrench is not None:
+        wrench += np.asarray(external_wrench, dtype=float).T
+    T = np.empty((6, 6, n))
+    T[:3] = u.transpose(0, 2, 1)
+    T[3:] = np.cross(r, u, axis=0).transpose(0, 2, 1)
+    out["force"] = solve_leg_forces(T, wrench.T, precondition)
     return out
+
+
+def motion_arrays(datum: Datum, poses, pose_dot, pose_ddot, *, loads=(), external_wrench=None,
+                  clearance_table=None, precondition=None):
+    """Everything "Simulate Motions" computes for a block of poses (see :func:`_block`), as arrays."""
+    P = _as_poses(poses)
+    return _block(datum, P, np.asarray(pose_dot, float), np.asarray(pose_ddot, float), loads, external_wrench,
+                  clearance_table, precondition)
 
 
 def _loads(datum: Datum, payload: Payload | None):
@@ -226,13 +265,24 @@ def _home_precondition(datum: Datum) -> np.ndarray:
     return np.linalg.inv(leg_force_matrix(lhat, r)[:, :, 0])
 
 
+def length_derivatives(times: np.ndarray, lengths: np.ndarray, pad: int = 2):
+    """Actuator speeds and accelerations (N, 6) by second-order finite differences of the lengths.
+
+    As in :func:`pose_derivatives`, the platform is at rest before the first and after the last sample.
+    """
+    return pose_derivatives(times, lengths, pad)
+
+
 def simulate_motions(datum: Datum, times, poses, *, payload=None, external_wrench=None, clearance_table=None):
-    """All per-sample arrays of :func:`motion_arrays` for a whole (small) trajectory, for plots and tests."""
+    """All per-sample arrays for a whole trajectory, for plots and tests: those of :func:`motion_arrays` plus
+    ``speed`` and ``acceleration`` (N, 6) of every actuator."""
     P = _as_poses(poses)
     t = np.asarray(times, dtype=float)
     v, a = pose_derivatives(t, P)
-    return motion_arrays(datum, P, v, a, loads=_loads(datum, payload), external_wrench=external_wrench,
-                         clearance_table=clearance_table, precondition=_home_precondition(datum))
+    out = motion_arrays(datum, P, v, a, loads=_loads(datum, payload), external_wrench=external_wrench,
+                        clearance_table=clearance_table, precondition=_home_precondition(datum))
+    out["speed"], out["acceleration"] = length_derivatives(t, out["lengths"])
+    return out
 
 
 class _Worst:
@@ -245,6 +295,17 @@ class _Worst:
         self.where = None
         self.violations = 0
         self.first = None
+
+    @classmethod
+    def of(cls, values: np.ndarray, where: np.ndarray, bad: np.ndarray, larger_is_worse: bool, offset: int = 0):
+        """From per-sample worst values (N,), which actuator/joint gave each (N,), and the samples beyond the limit."""
+        w = cls(larger_is_worse)
+        i = int(np.argmax(w.sign * values))
+        w.value, w.index, w.where = float(w.sign * values[i]), offset + i, int(where[i])
+        w.violations = int(bad.sum())
+        if w.violations:
+            w.first = offset + int(np.argmax(bad))
+        return w
 
     def update(self, values: np.ndarray, offset: int, bad: np.ndarray | None):
         """``values`` (n, k): per sample and per actuator/joint; ``bad`` (n,) samples outside the limit."""
@@ -267,12 +328,11 @@ def static_constraints(datum: Datum, poses, clearance_table=None) -> dict:
     """Per-pose booleans (N,) for the pose-only limits: ``stroke``, ``ujoint_base``, ``ujoint_platform`` and
     ``clearance`` (the last only with a table). Used for the range of motion (no speeds, no loads)."""
     P = _as_poses(poses)
-    zeros = np.zeros_like(P)
-    m = motion_arrays(datum, P, zeros, zeros, clearance_table=clearance_table)
+    m = _block(datum, P, None, None, clearance_table=clearance_table, forces=False)
     h = datum.hexapod
     out = {
         "stroke": ((m["lengths"] >= h.actuator.min_length) & (m["lengths"] <= h.actuator.max_length)).all(1),
-        "ujoint_base": (np.abs(m["ab"]) <= h.ab_max_angle).all((1, 2)),
+        "ujoint_base": (np.abs(m["ab"]) <= h.ab_max_angle).all((1, 2)),  # (N, 6, 2) against (2,)
         "ujoint_platform": (np.abs(m["cd"]) <= h.cd_max_angle).all((1, 2)),
     }
     if "clearance" in m:
@@ -335,46 +395,47 @@ def check_trajectory(hexapod: Hexapod, times, poses, *, datum_in_platform=(0, 0,
         where=("x", "y", "z", "roll", "pitch", "yaw")[j],
         advice="" if off.max() <= h.start_tolerance else "begin the trajectory at the platform's current pose")
 
-    V, A = pose_derivatives(t, P)
+    from hexapod_ros.core import _fast  # compiled kernels (numba), imported on first use
+
+    W = _fast._stencil(t, 2)
+    V, A = _fast.central_derivatives(t, P, 2, W)
     loads = _loads(datum, payload)
-    pre = _home_precondition(datum)
+    L_all = np.empty((n, 6))
+    stats = np.empty((n, 8))
+    idx = np.zeros((n, 6), dtype=np.int64)
+    w_ab = np.cross(datum.ab_normal, datum.ab_axis)
+    w_cd = np.cross(datum.cd_normal, datum.cd_axis)
+    has_table = clearance_table is not None
+    _fast.check_kernel(
+        P, V, A, datum.s, datum.b, datum.ab_axis, w_ab, datum.ab_normal, datum.cd_axis, w_cd, datum.cd_normal,
+        np.array([ld[0] for ld in loads], dtype=float).reshape(-1),
+        np.array([ld[1] for ld in loads], dtype=float).reshape(-1, 3),
+        np.array([ld[2] for ld in loads], dtype=float).reshape(-1, 3, 3),
+        datum.M.T @ np.array([0.0, 0.0, -GRAVITY]),
+        external_wrench if external_wrench is not None else np.zeros((1, 6)), external_wrench is not None,
+        clearance_table.values if has_table else np.zeros((2, 2)),
+        1.0 / clearance_table.step_rad if has_table else 1.0, has_table, _fast.ATAN_COEF, _fast._PAD,
+        h.ab_max_angle, h.cd_max_angle,
+        L_all, stats, idx)
     trackers = {
-        "stroke_hi": _Worst(True), "stroke_lo": _Worst(False), "speed": _Worst(True), "acceleration": _Worst(True),
-        "thrust": _Worst(True), "ujoint_base": _Worst(True), "ujoint_platform": _Worst(True),
-        "clearance": _Worst(False), "continuity": _Worst(True), "motor_speed": _Worst(True),
+        "stroke_hi": _Worst.of(stats[:, 0], idx[:, 0], stats[:, 0] > act.max_length, True),
+        "stroke_lo": _Worst.of(stats[:, 1], idx[:, 1], stats[:, 1] < act.min_length, False),
+        "thrust": _Worst.of(stats[:, 2], idx[:, 2], stats[:, 2] > act.max_thrust, True),
+        "ujoint_base": _Worst.of(stats[:, 3], idx[:, 3], stats[:, 3] > 1.0, True),  # angle / its axis' limit
+        "ujoint_platform": _Worst.of(stats[:, 4], idx[:, 4], stats[:, 4] > 1.0, True),
+        "clearance": (_Worst.of(stats[:, 5], idx[:, 5], stats[:, 5] < h.min_clearance, False)
+                      if has_table else _Worst(False)),
     }
-    prev_L = None
+    ext3 = np.empty((n, 3))
+    idx3 = np.zeros((n, 3), dtype=np.int64)
+    _fast.rate_extremes(W, L_all, 2, ext3, idx3)
     rpm_per_mps = 60.0 / act.screw_lead
+    sp, ac, st = ext3[:, 0], ext3[:, 1], ext3[1:, 2]
+    trackers["speed"] = _Worst.of(sp, idx3[:, 0], sp > act.max_speed, True)
+    trackers["motor_speed"] = _Worst.of(sp * rpm_per_mps, idx3[:, 0], sp * rpm_per_mps > act.max_motor_rpm, True)
+    trackers["acceleration"] = _Worst.of(ac, idx3[:, 1], ac > act.max_acceleration, True)
+    trackers["continuity"] = _Worst.of(st, idx3[1:, 2], st > h.max_step, True, offset=1)
     speed_limit = act.max_speed
-    for s0 in range(0, n, chunk):
-        s1 = min(n, s0 + chunk)
-        ew = None if external_wrench is None else external_wrench[s0:s1]
-        m = motion_arrays(datum, P[s0:s1], V[s0:s1], A[s0:s1], loads=loads, external_wrench=ew,
-                          clearance_table=clearance_table, precondition=pre)
-        L = m["lengths"]
-        trackers["stroke_hi"].update(L, s0, (L > act.max_length).any(1))
-        trackers["stroke_lo"].update(L, s0, (L < act.min_length).any(1))
-        sp = np.abs(m["speed"])
-        trackers["speed"].update(sp, s0, (sp > speed_limit).any(1))
-        rpm = sp * rpm_per_mps
-        trackers["motor_speed"].update(rpm, s0, (rpm > act.max_motor_rpm).any(1))
-        ac = np.abs(m["acceleration"])
-        trackers["acceleration"].update(ac, s0, (ac > act.max_acceleration).any(1))
-        f = np.abs(m["force"])
-        trackers["thrust"].update(f, s0, (f > act.max_thrust).any(1))
-        ab = np.abs(m["ab"]).reshape(s1 - s0, 12)
-        trackers["ujoint_base"].update(ab, s0, (ab > h.ab_max_angle).any(1))
-        cd = np.abs(m["cd"]).reshape(s1 - s0, 12)
-        trackers["ujoint_platform"].update(cd, s0, (cd > h.cd_max_angle).any(1))
-        if "clearance" in m:
-            c = m["clearance"]
-            trackers["clearance"].update(c, s0, (c < h.min_clearance).any(1))
-        Lc = L if prev_L is None else np.concatenate([prev_L, L])
-        step = np.abs(np.diff(Lc, axis=0))
-        if step.size:
-            trackers["continuity"].update(step, s0 + (1 if prev_L is None else 0),
-                                          (step > h.max_step).any(1))
-        prev_L = L[-1:]
 
     def at(tr):
         return (tr.index, float(t[tr.index]) if tr.index is not None else None,
@@ -400,11 +461,13 @@ def check_trajectory(hexapod: Hexapod, times, poses, *, datum_in_platform=(0, 0,
     results["motor_speed"] = ConstraintResult(
         "motor_speed", tr.violations == 0, tr.worst, act.max_motor_rpm, act.max_motor_rpm - tr.worst, "rpm",
         i, ti, f"motor {tr.where + 1}", tr.violations, tf)
-    for name, limit, joint in (("ujoint_base", h.ab_max_angle, "AB"), ("ujoint_platform", h.cd_max_angle, "CD")):
+    for name, limits, joint, col in (("ujoint_base", h.ab_max_angle, "AB", 6),
+                                     ("ujoint_platform", h.cd_max_angle, "CD", 7)):
         tr = trackers[name]
         i, ti, tf = at(tr)
         leg, axis = divmod(tr.where, 2)
-        results[name] = ConstraintResult(name, tr.violations == 0, tr.worst, limit, limit - tr.worst, "rad", i, ti,
+        worst, limit = float(stats[tr.index, col]), float(limits[axis])
+        results[name] = ConstraintResult(name, tr.violations == 0, worst, limit, limit - worst, "rad", i, ti,
                                          f"joint {joint}{leg + 1} ({'first' if axis == 0 else 'second'} axis)",
                                          tr.violations, tf)
     tr = trackers["clearance"]
