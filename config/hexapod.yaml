@@ -6,24 +6,24 @@
 hexapod:
   name: IIHR hexapod (6-UPU, inverted under the towing carriage)
   base:
-    attachment_radius: 0.80      # [paper] 1.6 m diameter base; AB joint centres on its rim
+    attachment_radius: 0.799     # [chosen] AB joint centres 1 mm inside the 1.6 m diameter base [paper]
     pair_center_deg: 0.0         # [chosen] a base pair straddles +x
     pair_separation_deg: 20.0    # [paper] attachment points spaced alternately 20 and 100 degrees
     joint_z: -0.060              # [chosen] AB U-joint centres 60 mm below the base plate (b_i minus the yoke height)
   platform:
-    attachment_radius: 0.387     # [chosen] CD joint centres 13 mm inside the 0.8 m diameter platform [paper]
+    attachment_radius: 0.3872    # [chosen] CD joint centres 13 mm inside the 0.8 m diameter platform [paper]
     pair_separation_deg: 20.0    # [paper]
     joint_z: 0.0854              # [chosen] CD joint centres 60 mm above the 25.4 mm plate; origin on its lower face
     thickness: 0.0254            # [paper] 1 inch 6061 aluminium
     mass: 34.5                   # [chosen] a 0.8 m disc of 25.4 mm aluminium, plus U-joint yokes
     cg: [0.0, 0.0, 0.0127]
     inertia: [[1.40, 0.0, 0.0], [0.0, 1.40, 0.0], [0.0, 0.0, 2.76]]
-  platform_home_z: -1.009        # [chosen] platform origin 1.009 m below the base frame at home
+  platform_home_z: -1.0092       # [chosen] platform origin 1.009 m below the base frame at home
   actuator:
     model: Tolomatic ERD20
-    retracted_length: 0.783      # [chosen] joint centre to joint centre, fully retracted (stroke + 308 mm)
+    retracted_length: 0.7834     # [chosen] joint centre to joint centre, fully retracted (stroke + 308 mm)
     stroke: 0.475                # [paper]
-    stroke_margin: 0.025         # [chosen] kept free at each end: where the limit switches sit
+    stroke_margin: 0.0256        # [chosen] kept free at each end: where the limit switches sit
     max_speed: 0.82              # [paper] m/s
     max_acceleration: 8.9        # [paper] m/s^2
     max_thrust: 2200.0           # [paper] N
@@ -34,7 +34,7 @@ hexapod:
     first_axis_angle_to_edge_deg: -20.0 # [paper] the first yoke sits at 20 degrees to the plate edge (the sign
                                         # [chosen] turns it towards the plate's centre for the first joint of a pair)
     base_max_angle_deg: [50.0, 50.0]      # [chosen] AB joint: largest angle about its [first, second] axis
-    platform_max_angle_deg: [69.8, 45.3]  # [chosen] CD joint: the same
+    platform_max_angle_deg: [69.8, 45.35] # [chosen] CD joint: the same
   yoke:                          # [chosen] yokes milled from 2.5 inch (63.5 mm) rod [paper]; see core/clearance.py
     rod_diameter: 0.0635
   clearance:
