@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# The main job: bring the environment up, print the hexapod's range of motion (paper, Table 2), and check example
+# motions for the paper's dry cylinder: the single-frequency surge test of Table 1 (accepted), a faster and larger
+# one (refused, with what to change), and a sequence of point-to-point moves.
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$ROOT"
+bash scripts/bootstrap.sh
+# shellcheck source=scripts/env.sh
+source scripts/env.sh
+OUT="${HEXAPOD_OUT:-$ROOT/out}"
+mkdir -p "$OUT"
+SETUP=config/setup_dry_cylinder.yaml
+
+echo "== Range of motion of each DOF from home (paper, Table 2)"
+hexapod-plan workspace
+
+echo
+echo "== Single-frequency surge, 1 Hz, 5 cm, 15 periods (paper, Table 1), about the cylinder's cg"
+hexapod-plan sine --dof x --amplitude 0.05 --frequency 1 --periods 15 --out "$OUT/surge_1hz_50mm.csv" --setup "$SETUP" --quiet >/dev/null
+hexapod-plan check "$OUT/surge_1hz_50mm.csv" --setup "$SETUP" --quiet
+
+echo
+echo "== Surge at 2 Hz and 10 cm: refused (exit 1), with the amplitude scale that would pass"
+set +e
+hexapod-plan sine --dof x --amplitude 0.10 --frequency 2 --periods 15 --out "$OUT/surge_2hz_100mm.csv" --setup "$SETUP" --quiet
+status=$?
+set -e
+[ "$status" -eq 1 ] || { echo "expected a refusal (exit 1), got exit $status" >&2; exit 1; }
+
+echo
+echo "== Point-to-point moves through examples/moves.yaml (minimum jerk, as fast as the limits allow)"
+hexapod-plan move examples/moves.yaml --out "$OUT/moves.csv" --setup "$SETUP" --quiet
