@@ -23,7 +23,7 @@ from hexapod_ros.core.geometry import DOFS, load_hexapod
 from hexapod_ros.core.limits import TrajectoryError, check_trajectory
 from hexapod_ros.core.motion import plan_sequence
 from hexapod_ros.core.workspace import range_of_motion
-from hexapod_ros.io.setup import load_setup
+from hexapod_ros.io.setup import check_setup_matches, load_setup
 from hexapod_ros.io.trajectory import PoseSequence, TrajectoryFileError, read_trajectory_file, write_csv
 
 
@@ -111,6 +111,7 @@ def main(argv=None) -> int:
         datum, payload = (0.0,) * 6, None
         if args.setup:
             setup = load_setup(args.setup)
+            check_setup_matches(setup, hexapod, args.setup)
             datum, payload = tuple(setup.motion_datum_in_platform), setup.payload
         table = None if args.no_clearance else table_for_hexapod(hexapod, progress=not args.quiet)
         if args.cmd == "workspace":

@@ -15,7 +15,7 @@ import yaml
 from hexapod_ros.config import ConfigError, Section
 from hexapod_ros.core.dynamics import GRAVITY, Payload
 
-__all__ = ["Setup", "parse_setup", "load_setup", "default_setup_text"]
+__all__ = ["Setup", "parse_setup", "load_setup", "default_setup_text", "check_setup_matches"]
 
 
 @dataclass
@@ -95,3 +95,11 @@ def default_setup_text(home_z: float) -> str:
         "hydrodynamics": None,
     }
     return yaml.safe_dump(doc, sort_keys=False)
+
+
+def check_setup_matches(setup: Setup, hexapod, where: str = "set-up YAML", tol: float = 1e-6) -> None:
+    """Refuse a set-up whose ``platform_home_in_base`` is not the hexapod's home: the datum would be misplaced."""
+    home = hexapod.home_pose_in_base
+    if np.abs(np.asarray(setup.platform_home_in_base) - home).max() > tol:
+        raise ConfigError(f"{where}: platform_home_in_base {list(setup.platform_home_in_base)} does not match the "
+                          f"hexapod's home {home.tolist()} (hexapod.platform_home_z in the hexapod config)")
