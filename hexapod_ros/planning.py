@@ -45,14 +45,13 @@ class Planner:
     """Plans and checks motions from the platform's current pose (home at start)."""
 
     def __init__(self, hexapod: Hexapod, datum_in_platform=(0, 0, 0, 0, 0, 0), payload=None,
-                 clearance_table=None, sample_rate: float = 1000.0, rate_tolerance: float = 1e-6):
+                 clearance_table=None, sample_rate: float = 1000.0):
         self.hexapod = hexapod
         self.datum_in_platform = tuple(float(v) for v in datum_in_platform)
         self.datum = Datum.of(hexapod, self.datum_in_platform)
         self.payload = payload
         self.table = clearance_table
         self.sample_rate = float(sample_rate)
-        self.rate_tolerance = rate_tolerance
         self.current_pose = np.zeros(6)
         self.accepted = 0
         self.refused = 0
@@ -67,7 +66,14 @@ class Planner:
              commit: bool = True) -> Plan:
         """Plan a request; with ``commit`` an accepted plan moves :attr:`current_pose` to its end."""
         try:
+            if not np.isfinite(duration_s) or duration_s < 0:
+                raise TrajectoryError(f"duration_s: expected a number of seconds >= 0 (0: the shortest the limits "
+                                      f"allow), got {duration_s}")
+            rate = self.sample_rate
             if mode in (TARGET, SEQUENCE):
+                if np.size(poses) % 6:
+                    raise TrajectoryError(f"poses: expected a multiple of 6 numbers (x y z roll pitch yaw per pose), "
+                                          f"got {np.size(poses)}")
                 P = _as_poses(np.asarray(poses, dtype=float).reshape(-1, 6) if np.size(poses) else np.zeros((0, 6)))
                 if P.shape[0] == 0:
                     raise TrajectoryError("no pose given")
@@ -81,6 +87,7 @@ class Planner:
                     raise TrajectoryError(f"poses: expected {6 * t.size} numbers for {t.size} times, got {P.size}")
                 P = _as_poses(P.reshape(-1, 6))
                 report = self._check(t, P)
+                rate = None
             elif mode == FILE:
                 if not file:
                     raise TrajectoryFileError("FILE mode needs a file name")
@@ -90,6 +97,7 @@ class Planner:
                 else:
                     t, P = traj.times, traj.poses
                     report = self._check(t, P)
+                    rate = None
             else:
                 raise TrajectoryError(f"unknown mode {mode} (0 TARGET, 1 SEQUENCE, 2 TRAJECTORY, 3 FILE)")
         except (TrajectoryError, TrajectoryFileError, ValueError) as exc:
@@ -98,7 +106,8 @@ class Planner:
         if not report.passed:
             return self._refuse(report.message(), report)
         dt = np.diff(t)
-        rate = 1.0 / float(np.median(dt))
+        if rate is None:  # a sampled trajectory: its own rate, rounded off the float noise of 1 / median(dt)
+            rate = float(f"{1.0 / float(np.median(dt)):.12g}")
         if np.abs(dt * rate - 1.0).max() > 1e-3:
             return self._refuse("bad request: the controller needs uniformly sampled trajectories "
                                 f"(sample intervals range {dt.min():.6g} to {dt.max():.6g} s)", report)

@@ -218,10 +218,12 @@ class Smooth:
         return self.f(np.clip(t, 0.0, self.duration))
 
 
-def move(amplitude, duration, rate, hold=0.0, law=mj) -> Smooth:
-    """Move from home to ``amplitude`` (6,) with time law ``law`` (minimum jerk), then ``hold`` s at rest there."""
+def move(amplitude, duration, rate, hold=0.0, law=mj, start=None) -> Smooth:
+    """Move from ``start`` (default home) to ``amplitude`` (6,) with time law ``law`` (minimum jerk), then ``hold`` s
+    at rest there."""
     A = np.asarray(amplitude, dtype=float)
-    return Smooth(lambda t: law(t / duration)[:, None] * A[None], duration + hold, rate)
+    S = np.zeros(6) if start is None else np.asarray(start, dtype=float)
+    return Smooth(lambda t: S[None] + law(t / duration)[:, None] * (A - S)[None], duration + hold, rate)
 
 
 def bump(amplitude, duration, rate, law=mj) -> Smooth:

@@ -93,16 +93,17 @@ def test_solve_leg_forces_against_linalg_solve(hexapod, ref, seed, precondition)
         np.testing.assert_allclose(F[k], expected, rtol=1e-9, atol=1e-7 * np.abs(expected).max())
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: solve_leg_forces overwrites the caller's load array when "
-                                       "load.T is already C-contiguous (one pose, or a Fortran-ordered array) and "
-                                       "no preconditioner is given")
-@pytest.mark.parametrize("n, order", [(1, "C"), (4, "F")])
-def test_solve_leg_forces_leaves_the_load_alone(hexapod, n, order):
+@pytest.mark.parametrize("n, order, zero_pivot", [(1, "C", False), (4, "F", False), (1, "C", True)])
+def test_solve_leg_forces_leaves_the_load_alone(hexapod, n, order, zero_pivot):
     T, _ = _T_and_r(hexapod, np.zeros((n, 6)))
+    if zero_pivot:
+        T = np.eye(6)[[1, 0, 2, 3, 4, 5]][:, :, None].copy()  # a permutation: the first pivot is zero
     load = np.asarray(np.tile([0.0, 0.0, -500.0, 10.0, 300.0, 0.0], (n, 1)), order=order)
     keep = load.copy()
-    D.solve_leg_forces(T, load)
+    F = D.solve_leg_forces(T, load)
+    expected = np.linalg.solve(T.transpose(2, 0, 1), keep[..., None])[..., 0]
     np.testing.assert_array_equal(load, keep)
+    np.testing.assert_allclose(F, expected, rtol=1e-10, atol=1e-9)
 
 
 def test_solve_leg_forces_zero_pivot_falls_back_to_pivoting():

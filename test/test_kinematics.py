@@ -156,8 +156,6 @@ def test_fk_unreachable_lengths(hexapod):
         K.forward_kinematics(datum, np.stack([good, np.full(6, 0.01), good]))
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: forward_kinematics lets numpy.linalg.LinAlgError ('Singular matrix') "
-                                       "escape when a Newton step meets a singular Jacobian")
 def test_fk_singular_jacobian_is_a_kinematics_error(hexapod):
     datum = K.Datum.of(hexapod)
     # (a) from home: one leg twice as long as the other five (no pose has these lengths)
@@ -334,15 +332,11 @@ def test_bad_datum_and_initial(hexapod):
         K.forward_kinematics(K.Datum.of(hexapod), L, initial=[float("nan"), 0, 0, 0, 0, 0])
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: a ragged pose list raises numpy's ValueError ('inhomogeneous shape') "
-                                       "instead of KinematicsError naming the expected (N, 6) shape")
 def test_ragged_poses(hexapod):
     with pytest.raises(K.KinematicsError, match=r"expected shape \(N, 6\)"):
         K.inverse_kinematics(K.Datum.of(hexapod), [[0, 0, 0, 0, 0, 0], [0, 0, 0]])
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: actuator_rates does not validate pose_dot / pose_ddot: NaN rates give "
-                                       "NaN speeds silently, mismatched shapes give a raw numpy broadcast error")
 @pytest.mark.parametrize("pose_dot, pose_ddot", [
     (np.zeros((2, 6)), np.full((2, 6), np.nan)),
     (np.zeros((3, 6)), np.zeros((2, 6))),

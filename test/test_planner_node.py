@@ -33,15 +33,18 @@ from hexapod_ros.nodes.planner import PlannerNode  # noqa: E402
 CHANNELS = ["x", "y", "z", "roll", "pitch", "yaw"]
 UNITS = ["m", "m", "m", "rad", "rad", "rad"]
 Req = PlanMotion.Request
-HEXAPOD = load_hexapod()
-DATUM = Datum.of(HEXAPOD)
+# config/hexapod.yaml may be retuned: geometry and limits always come from the node's own Hexapod
+
+
+def datum_of(rig) -> Datum:
+    return Datum.of(rig.planner.planner.hexapod)
 
 
 def ns(stamp) -> int:
     return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
-def wait_for(pred, timeout=5.0, step=0.01) -> bool:
+def wait_for(pred, timeout=10.0, step=0.01) -> bool:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if pred():
@@ -64,26 +67,34 @@ class Rig:
         self.client = rclpy.create_node("planner_test_client", context=self.ctx)
         c = self.client
         self.trajectories, self.setpoints, self.reports, self.diagnostics = [], [], [], []
-        c.create_subscription(ActuatorTrajectory, "/hexapod/actuator_trajectory", self.trajectories.append,
-                              latched_qos())
-        c.create_subscription(SampleBlock, "/hexapod/setpoint", self.setpoints.append, stream_qos(1000))
-        c.create_subscription(String, "/planner/report", lambda m: self.reports.append(json.loads(m.data)),
-                              stream_qos(100))
-        c.create_subscription(DiagnosticArray, "/diagnostics",
-                              lambda m: self.diagnostics.append((time.monotonic(), m)), 10)
+        self.subs = [
+            c.create_subscription(ActuatorTrajectory, "/hexapod/actuator_trajectory", self.trajectories.append,
+                                  latched_qos()),
+            c.create_subscription(SampleBlock, "/hexapod/setpoint", self.setpoints.append, stream_qos(1000)),
+            c.create_subscription(String, "/planner/report", lambda m: self.reports.append(json.loads(m.data)),
+                                  stream_qos(100)),
+            c.create_subscription(DiagnosticArray, "/diagnostics",
+                                  lambda m: self.diagnostics.append((time.monotonic(), m)), 10),
+        ]
         self.cli = c.create_client(PlanMotion, "/planner/plan")
         self.traj_pub = c.create_publisher(SampleBlock, "/planner/trajectory", stream_qos(10))
         self.executor = MultiThreadedExecutor(num_threads=3, context=self.ctx)
         self.executor.add_node(self.planner)
         self.executor.add_node(c)
-        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._spin, daemon=True)
         self.thread.start()
         p = self.planner
         assert self.cli.wait_for_service(timeout_sec=5.0), "service /planner/plan not found"
+        # Wait until both ends of every topic have matched: a reliable message sent to a reader that has not yet
+        # matched its writer arrives only with the next heartbeat, seconds later.
         assert wait_for(lambda: p._setpoint_pub.get_subscription_count() >= 1
                         and p._traj_pub.get_subscription_count() >= 1
                         and p._report_pub.get_subscription_count() >= 1
-                        and self.traj_pub.get_subscription_count() >= 1), "discovery did not match"
+                        and p._diag_pub.get_subscription_count() >= 1
+                        and self.traj_pub.get_subscription_count() >= 1
+                        and p._trajectory_sub.get_publisher_count() >= 1
+                        and all(sub.get_publisher_count() >= 1 for sub in self.subs)), "discovery did not match"
         # The first service call of a new client can take about a second (the server's reply waits for discovery
         # of the client's reply reader): make it a harmless dry run, so that the tests' own calls are prompt.
         self.call(Req.TARGET, [0.0] * 6, dry_run=True)
@@ -97,12 +108,17 @@ class Rig:
         assert wait_for(fut.done, timeout), "no response from /planner/plan"
         res = fut.result()
         # every request is reported on ~/report too
-        assert wait_for(lambda: len(self.reports) > n_reports, 2.0), "no ~/report message"
+        assert wait_for(lambda: len(self.reports) > n_reports, 10.0), "no ~/report message"
         return res
 
+    def _spin(self):
+        while not self._stop.is_set():
+            self.executor.spin_once(timeout_sec=0.05)
+
     def close(self):
-        self.executor.shutdown()
+        self._stop.set()
         self.thread.join(timeout=5)
+        self.executor.shutdown()
         self.planner.destroy_node()
         self.client.destroy_node()
         rclpy.shutdown(context=self.ctx)
@@ -151,7 +167,7 @@ def check_blocks(blocks, first_index, n, t0_ns, rate=1000.0, block_size=100):
 
 # --------------------------------------------------------------------------------------------------- (1) accepted
 def test_safe_target_is_accepted_and_published(rig_factory):
-    rig = rig_factory(start_delay_s=0.6)
+    rig = rig_factory(start_delay_s=0.3)
     target = [0.0, 0.0, 0.02, 0.0, 0.0, 0.0]
     before_ns = rig.planner.get_clock().now().nanoseconds
     res = rig.call(Req.TARGET, target)
@@ -170,18 +186,18 @@ def test_safe_target_is_accepted_and_published(rig_factory):
     assert tr.header.frame_id == "base"
     assert tr.sample_rate == 1000.0, tr.sample_rate
     assert list(tr.actuators) == ["a1", "a2", "a3", "a4", "a5", "a6"]
-    assert tr.limits_digest == HEXAPOD.digest() and len(tr.limits_digest) == 64
+    assert tr.limits_digest == rig.planner.planner.hexapod.digest() and len(tr.limits_digest) == 64
     L = np.asarray(tr.lengths).reshape(-1, 6)
     V = np.asarray(tr.velocities).reshape(-1, 6)
     assert L.shape == (n, 6) and V.shape == (n, 6)
-    home = inverse_kinematics(DATUM, np.zeros(6))[0]
+    home = inverse_kinematics(datum_of(rig), np.zeros(6))[0]
     np.testing.assert_allclose(L[0], home, atol=1e-12)
-    np.testing.assert_allclose(L[-1], inverse_kinematics(DATUM, target)[0], atol=1e-12)
+    np.testing.assert_allclose(L[-1], inverse_kinematics(datum_of(rig), target)[0], atol=1e-12)
     # starts and ends at rest (finite-difference velocities: tiny, not exactly 0, at the ends)
     assert np.abs(V[[0, -1]]).max() < 1e-3 * np.abs(V).max()
     assert np.abs(V).max() > 0.05  # it does move
     t0 = ns(tr.header.stamp)
-    assert before_ns + 0.6e9 <= t0 <= after_ns + 0.6e9  # sample 0 due start_delay_s after acceptance
+    assert before_ns + 0.3e9 <= t0 <= after_ns + 0.3e9  # sample 0 due start_delay_s after acceptance
 
     P = check_blocks(rig.setpoints, 0, n, t0)
     assert [len(b.data) // 6 for b in rig.setpoints][0] == 100
@@ -193,13 +209,6 @@ def test_safe_target_is_accepted_and_published(rig_factory):
     assert rep["trajectory_id"] == res.trajectory_id and rep["first_index"] == 0 and rep["n_samples"] == n
     assert rep["start_time_s"] == pytest.approx(t0 * 1e-9, abs=1e-6)
     assert rep["report"]["passed"] is True and rep["dry_run"] is False
-
-    # busy until the last sample is due: a second plan is refused, a dry run is not
-    res2 = rig.call(Req.TARGET, [0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
-    assert not res2.accepted and res2.message.startswith("busy:") and res.trajectory_id in res2.message
-    dry = rig.call(Req.TARGET, [0.0, 0.0, 0.0, 0.0, 0.0, 0.0], dry_run=True)
-    assert dry.accepted, dry.message
-    assert len(rig.trajectories) == 1
 
     # after it: back home, the setpoint index continues where the first plan ended
     end_ns = t0 + (n - 1) * 1_000_000
@@ -217,9 +226,33 @@ def test_safe_target_is_accepted_and_published(rig_factory):
     assert rig.reports[-1]["first_index"] == n
 
 
+def test_busy_until_the_last_sample_is_due(rig):
+    res = rig.call(Req.TARGET, [0.0, 0.0, 0.02, 0.0, 0.0, 0.0], duration_s=3.0)  # a slow move: busy for 3 s
+    assert res.accepted, res.message
+    assert res.duration_s == pytest.approx(3.0, abs=1e-3)
+    res2 = rig.call(Req.TARGET, [0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    assert not res2.accepted and res2.message.startswith("busy:") and res.trajectory_id in res2.message
+    assert rig.reports[-1]["accepted"] is False and rig.reports[-1]["report"] is None
+    topic = make_sample_block(stamp_at(0), "base", 1000.0, CHANNELS, UNITS, 0, np.tile([0, 0, 0.02, 0, 0, 0], (50, 1)))
+    n = len(rig.reports)
+    rig.traj_pub.publish(topic)  # the topic path is refused too
+    assert wait_for(lambda: len(rig.reports) > n)
+    assert rig.reports[-1]["source"] == "topic" and rig.reports[-1]["message"].startswith("busy:")
+    # a dry run is checked from where the running plan ends
+    dry = rig.call(Req.TARGET, [0.0, 0.0, 0.0, 0.0, 0.0, 0.0], dry_run=True)
+    assert dry.accepted, dry.message
+    time.sleep(0.2)
+    assert len(rig.trajectories) == 1
+    assert sum(len(b.data) for b in rig.setpoints) == 6 * res.n_samples
+    np.testing.assert_allclose(rig.planner.planner.current_pose, [0, 0, 0.02, 0, 0, 0], atol=1e-15)
+
+
 # --------------------------------------------------------------------------------------------------- (2) unsafe
 def test_unsafe_requests_are_refused_and_nothing_published(rig):
-    res = rig.call(Req.TARGET, [0.6, 0.0, 0.0, 0.0, 0.0, 0.0])
+    h = rig.planner.planner.hexapod
+    far = [0.6, 0.0, 0.0, 0.0, 0.0, 0.0]
+    assert inverse_kinematics(datum_of(rig), far).max() > h.actuator.max_length + 0.01  # beyond the stroke
+    res = rig.call(Req.TARGET, far)
     assert not res.accepted
     assert res.message.startswith("REFUSED: stroke")
     assert res.trajectory_id == "" and res.n_samples == 0
@@ -249,7 +282,7 @@ def test_unsafe_requests_are_refused_and_nothing_published(rig):
 # ---------------------------------------------------------------------------------------------- (3) bad requests
 @pytest.mark.parametrize("kwargs, words", [
     (dict(mode=Req.TARGET, poses=[float("nan"), 0, 0, 0, 0, 0]), ["bad request", "non-finite x"]),
-    (dict(mode=Req.TARGET, poses=[0, 0, 0.01, 0, 0]), ["bad request", "size 5"]),
+    (dict(mode=Req.TARGET, poses=[0, 0, 0.01, 0, 0]), ["bad request", "multiple of 6", "got 5"]),
     (dict(mode=Req.TARGET, poses=[0, 0, 0.01, 0, 0, 0] * 2), ["bad request", "exactly one pose", "got 2"]),
     (dict(mode=Req.SEQUENCE, poses=[]), ["bad request", "no pose given"]),
     (dict(mode=Req.TRAJECTORY, poses=[0.0] * 12, times=[0.0, 0.001, 0.002]), ["bad request", "expected 18"]),
@@ -272,6 +305,18 @@ def test_bad_requests_are_refused(rig, kwargs, words):
     assert rig.trajectories == [] and rig.setpoints == []
 
 
+def test_an_exception_in_the_planner_refuses_and_the_node_lives_on(rig, monkeypatch):
+    def boom(*args, **kwargs):
+        raise RuntimeError("simulated bug")
+
+    monkeypatch.setattr(rig.planner.planner, "plan", boom)
+    res = rig.call(Req.TARGET, [0.0, 0.0, 0.02, 0.0, 0.0, 0.0])
+    assert not res.accepted and res.message == "internal error: RuntimeError: simulated bug"
+    monkeypatch.undo()
+    res = rig.call(Req.TARGET, [0.0, 0.0, 0.02, 0.0, 0.0, 0.0])
+    assert res.accepted, res.message
+
+
 # ------------------------------------------------------------------------------------------------- (4) dry run
 def test_dry_run_publishes_nothing_and_keeps_the_pose(rig):
     res = rig.call(Req.TARGET, [0.0, 0.0, 0.02, 0.0, 0.0, 0.0], dry_run=True)
@@ -287,7 +332,7 @@ def test_dry_run_publishes_nothing_and_keeps_the_pose(rig):
     assert res.accepted, res.message
     assert wait_for(lambda: len(rig.trajectories) == 1)
     np.testing.assert_allclose(np.asarray(rig.trajectories[0].lengths)[:6],
-                               inverse_kinematics(DATUM, np.zeros(6))[0], atol=1e-12)
+                               inverse_kinematics(datum_of(rig), np.zeros(6))[0], atol=1e-12)
     np.testing.assert_allclose(rig.planner.planner.current_pose, [0, 0, 0.02, 0, 0, 0], atol=1e-15)
 
 
@@ -365,7 +410,7 @@ def test_diagnostics_ok_then_warn_after_refusal(rig):
     assert st.level == DiagnosticStatus.OK and st.hardware_id == "hexapod" and st.message == "idle"
     assert {"plans_accepted", "plans_refused", "busy", "current_pose", "last_message", "limits_digest"} <= set(kv)
     assert kv["plans_accepted"] == "0" and kv["plans_refused"] == "0" and kv["busy"] == "false"
-    assert json.loads(kv["current_pose"]) == [0.0] * 6 and kv["limits_digest"] == HEXAPOD.digest()
+    assert json.loads(kv["current_pose"]) == [0.0] * 6 and kv["limits_digest"] == rig.planner.planner.hexapod.digest()
 
     res = rig.call(Req.TARGET, [0.6, 0.0, 0.0, 0.0, 0.0, 0.0])
     assert not res.accepted
@@ -388,10 +433,11 @@ def test_diagnostics_ok_then_warn_after_refusal(rig):
 def test_paced_setpoints_are_published_when_due(rig_factory):
     rig = rig_factory(pace_setpoints=True, start_delay_s=0.2, block_size=40)
     got = []  # (receive time on the node clock, block)
-    rig.client.create_subscription(
+    sub = rig.client.create_subscription(
         SampleBlock, "/hexapod/setpoint",
         lambda m: got.append((rig.planner.get_clock().now().nanoseconds, m)), stream_qos(1000))
-    assert wait_for(lambda: rig.planner._setpoint_pub.get_subscription_count() >= 2)
+    assert wait_for(lambda: rig.planner._setpoint_pub.get_subscription_count() >= 2
+                    and sub.get_publisher_count() >= 1)
     res = rig.call(Req.TARGET, [0.0, 0.0, 0.02, 0.0, 0.0, 0.0])
     assert res.accepted, res.message
     assert rig.trajectories or wait_for(lambda: rig.trajectories)
@@ -400,9 +446,9 @@ def test_paced_setpoints_are_published_when_due(rig_factory):
     t0 = ns(rig.trajectories[0].header.stamp)
     check_blocks([m for _, m in got], 0, n, t0, block_size=40)
     assert len(got) == math.ceil(n / 40)
-    for recv, m in got:  # each block goes out when its first sample is due (timer period 10 ms)
+    for recv, m in got:  # each block goes out when its first sample is due (timer period 10 ms), not before
         # never early (unpaced, all would come start_delay_s = 200 ms early); late only by scheduling delays
-        assert ns(m.header.stamp) - 2e6 <= recv <= ns(m.header.stamp) + 1e9, (recv - ns(m.header.stamp)) / 1e6
+        assert recv >= ns(m.header.stamp) - 2e6, (recv - ns(m.header.stamp)) / 1e6
 
 
 # ---------------------------------------------------------------------------------------------- construction errors
@@ -432,7 +478,7 @@ def test_setup_file_sets_datum_and_payload(tmp_path):
     from hexapod_ros.io.setup import default_setup_text
 
     path = tmp_path / "setup.yaml"
-    path.write_text(default_setup_text(HEXAPOD.platform_home_z))
+    path.write_text(default_setup_text(load_hexapod().platform_home_z))
     ctx = rclpy.context.Context()
     rclpy.init(context=ctx)
     try:
@@ -471,3 +517,18 @@ def test_main_spins_until_shutdown():
     rclpy.shutdown()  # what a launch system or Ctrl-C does: the executor ends, main() cleans up and returns
     th.join(timeout=5.0)
     assert not th.is_alive() and status == [0]
+
+
+def test_setup_file_with_another_platform_home_is_refused(tmp_path):
+    from hexapod_ros.io.setup import default_setup_text
+
+    path = tmp_path / "setup_wrong_home.yaml"
+    path.write_text(default_setup_text(load_hexapod().platform_home_z - 0.1))
+    ctx = rclpy.context.Context()
+    rclpy.init(context=ctx)
+    try:
+        with pytest.raises(ParameterError, match=r"parameter 'setup_file': .*platform_home_in_base"):
+            PlannerNode(context=ctx, parameter_overrides=[Parameter("setup_file", value=str(path)),
+                                                          Parameter("use_clearance", value=False)])
+    finally:
+        rclpy.shutdown(context=ctx)

@@ -83,7 +83,7 @@ def solve_leg_forces(T: np.ndarray, load: np.ndarray, precondition: np.ndarray |
     solved again with LAPACK's pivoting solver. Returns (N, 6).
     """
     A = np.array(T, dtype=float, copy=True)
-    b = np.ascontiguousarray(np.asarray(load, dtype=float).T)
+    b = np.array(np.asarray(load, dtype=float).T, order="C", copy=True)  # never a view of the caller's load
     if precondition is not None:
         A = np.tensordot(precondition, A, axes=(1, 0))
         b = precondition @ b

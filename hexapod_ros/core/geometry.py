@@ -118,6 +118,15 @@ def _first_axes(angles: np.ndarray, angle_to_edge: float) -> np.ndarray:
     return np.cos(angle_to_edge) * tangent + sign * np.sin(angle_to_edge) * radial
 
 
+def _inertia(sec: Section, key: str) -> np.ndarray:
+    inertia = np.array(sec.matrix(key, 3, 3))
+    if not np.allclose(inertia, inertia.T, atol=1e-9):
+        raise sec.error(key, "the inertia matrix must be symmetric")
+    if np.linalg.eigvalsh(inertia).min() < -1e-9:
+        raise sec.error(key, "the inertia matrix must be positive semi-definite")
+    return inertia
+
+
 def _axis_limits(sec: Section, key: str) -> np.ndarray:
     """[first axis, second axis] angle limits of a U-joint, degrees in the file, radians out; both in (0, 90)."""
     lim = np.array(sec.vector(key, 2))
@@ -132,9 +141,9 @@ def hexapod_from_section(s: Section) -> Hexapod:
                      "trajectory"])
     base = s.section("base")
     plat = s.section("platform")
-    for sec in (base, plat):
-        sec.check_unknown(["attachment_radius", "pair_center_deg", "pair_separation_deg", "joint_z", "mass",
-                           "cg", "inertia", "thickness"])
+    base.check_unknown(["attachment_radius", "pair_center_deg", "pair_separation_deg", "joint_z"])
+    plat.check_unknown(["attachment_radius", "pair_separation_deg", "joint_z", "mass", "cg", "inertia",
+                        "thickness"])
     rb = base.number("attachment_radius", gt=0)
     rp = plat.number("attachment_radius", gt=0)
     sep_b = base.number("pair_separation_deg", gt=0, lt=120)
@@ -198,7 +207,7 @@ def hexapod_from_section(s: Section) -> Hexapod:
         clearance_step_deg=cl.number("table_step_deg", gt=0, le=5),
         platform_mass=plat.number("mass", ge=0),
         platform_cg=np.array(plat.vector("cg", 3)),
-        platform_inertia=np.array(plat.matrix("inertia", 3, 3)),
+        platform_inertia=_inertia(plat, "inertia"),
         min_sample_rate=tr.number("min_sample_rate", gt=0),
         max_step=tr.number("max_step", gt=0),
         start_tolerance=tr.number("start_tolerance", gt=0),

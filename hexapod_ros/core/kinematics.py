@@ -28,7 +28,10 @@ class KinematicsError(ValueError):
 
 
 def _as_poses(poses, name: str = "poses") -> np.ndarray:
-    arr = np.asarray(poses, dtype=float)
+    try:
+        arr = np.asarray(poses, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise KinematicsError(f"{name}: expected shape (N, 6) [x y z roll pitch yaw] of numbers ({exc})") from None
     if arr.ndim == 1:
         arr = arr[None, :]
     if arr.ndim != 2 or arr.shape[1] != 6:
@@ -205,7 +208,11 @@ def forward_kinematics(datum: Datum, lengths, initial=None, tol: float = 1e-12, 
         if active.size == 0:
             return x
         J = pose_jacobian(datum, x[active])
-        step = np.linalg.solve(J, r[..., None])[..., 0]
+        try:
+            step = np.linalg.solve(J, r[..., None])[..., 0]
+        except np.linalg.LinAlgError:
+            raise KinematicsError("forward kinematics met a singular pose (actuator directions that cannot "
+                                  "resolve the pose); the lengths or the initial pose are not usable") from None
         x[active] -= step
     bad = active[:5].tolist()
     raise KinematicsError(f"forward kinematics did not converge for {active.size} sample(s) (first: {bad}); "
@@ -253,8 +260,11 @@ def actuator_rates(datum: Datum, poses, pose_dot, pose_ddot):
     a_i = a + alpha x r_i + omega x (omega x r_i).
     """
     poses = _as_poses(poses)
-    pd = np.atleast_2d(np.asarray(pose_dot, dtype=float))
-    pdd = np.atleast_2d(np.asarray(pose_ddot, dtype=float))
+    pd = _as_poses(pose_dot, "pose_dot")
+    pdd = _as_poses(pose_ddot, "pose_ddot")
+    if pd.shape != poses.shape or pdd.shape != poses.shape:
+        raise KinematicsError(f"pose_dot {pd.shape} and pose_ddot {pdd.shape} must have the shape of the poses "
+                              f"{poses.shape}")
     legs, R = _legs(datum, poses)
     lengths = np.sqrt(np.einsum("nij,nij->ni", legs, legs))
     lhat = legs / lengths[..., None]

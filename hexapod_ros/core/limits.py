@@ -378,10 +378,13 @@ def check_trajectory(hexapod: Hexapod, times, poses, *, datum_in_platform=(0, 0,
         first_violation_s=float(t[int(np.argmax(nonmono)) + 1]) if nonmono.any() else None,
         advice="sample times must increase strictly" if nonmono.any() else "")
     slow = float(1.0 / dt.max()) if dt.max() > 0 else 0.0
+    rate_ok = slow >= h.min_sample_rate * (1.0 - 1e-9)  # 1 / dt of an exact 100 Hz grid is 99.99999999999991
+    slow_iv = 1.0 / np.where(dt > 0, dt, np.inf) < h.min_sample_rate * (1.0 - 1e-9)
     results["sample_rate"] = ConstraintResult(
-        "sample_rate", slow >= h.min_sample_rate, slow, h.min_sample_rate, slow - h.min_sample_rate, "Hz",
-        index=int(np.argmax(dt)) + 1, time_s=float(t[int(np.argmax(dt))]),
-        advice="" if slow >= h.min_sample_rate else f"resample at {h.min_sample_rate:g} Hz or faster")
+        "sample_rate", rate_ok, slow, h.min_sample_rate, slow - h.min_sample_rate, "Hz",
+        index=int(np.argmax(dt)) + 1, time_s=float(t[int(np.argmax(dt)) + 1]), violations=int(slow_iv.sum()),
+        first_violation_s=float(t[int(np.argmax(slow_iv)) + 1]) if slow_iv.any() else None,
+        advice="" if rate_ok else f"resample at {h.min_sample_rate:g} Hz or faster")
     if nonmono.any():
         # Derivatives are meaningless on a non-monotonic time base: report only the time checks.
         return _finish(h, results, n, float(t[-1] - t[0]), None, None)
@@ -500,7 +503,8 @@ def _advice(hexapod, t, P, report, datum_in_platform, payload, wrench, start_pos
         r = check_trajectory(hexapod, t * stretch, start + (P - start) * scale, datum_in_platform=datum_in_platform,
                              payload=payload, external_wrench=wrench, start_pose=start_pose,
                              clearance_table=table, chunk=chunk, advise=False)
-        return r.passed
+        # a slowed-down motion is resampled before it is sent: its sample rate is not the point here
+        return all(res.passed for name, res in r.results.items() if name != "sample_rate" or stretch == 1.0)
 
     lo, hi = 0.0, 1.0
     for _ in range(18):  # bisection to about 4e-6

@@ -92,7 +92,7 @@ def _read_csv(path: Path) -> Trajectory:
     where = str(path)
     rows = []
     header = None
-    with path.open(newline="") as fh:
+    with path.open(newline="", encoding="utf-8-sig") as fh:  # a BOM from a spreadsheet export is not a column
         for lineno, row in enumerate(csv.reader(fh), start=1):
             if not row or not "".join(row).strip() or row[0].lstrip().startswith("#"):
                 continue

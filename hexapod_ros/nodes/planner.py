@@ -32,8 +32,9 @@ Interfaces:
         first sample is due; ``first_index`` counts samples since this node's stream started, across plans.
     publisher ``/diagnostics`` (diagnostic_msgs/DiagnosticArray): every ``diagnostics_period_s``, one status
         ``planner`` (hardware_id ``hexapod``): OK, or WARN when the last request was refused (until the next
-        acceptance, dry runs included); keys plans_accepted, plans_refused, dry_runs_accepted, busy, current_pose,
-        last_message, last_trajectory_id, limits_digest, next_setpoint_index, pending_setpoint_blocks, clearance.
+        acceptance, dry runs included); keys plans_accepted (executed plans), plans_refused, dry_runs_accepted,
+        busy, current_pose (where the last accepted plan ends, JSON list), last_message, last_trajectory_id,
+        limits_digest, next_setpoint_index, pending_setpoint_blocks, clearance (on/off).
 
 JSON on ``~/report`` (one object per request)::
 
@@ -59,6 +60,7 @@ import math
 import sys
 import threading
 import time
+import traceback
 from collections import deque
 
 import numpy as np
@@ -72,7 +74,7 @@ from std_msgs.msg import String
 from hexapod_ros.config import ConfigError
 from hexapod_ros.core.clearance import table_for_hexapod
 from hexapod_ros.core.geometry import load_hexapod
-from hexapod_ros.io.setup import load_setup
+from hexapod_ros.io.setup import check_setup_matches, load_setup
 from hexapod_ros.nodes.common import (POSE_CHANNELS, POSE_UNITS, ParameterError, SampleBlockError,
                                       as_float64_array, declare_parameters, diagnostic_status, latched_qos,
                                       make_sample_block, parse_sample_block, run_node, stamp_at, stream_qos)
@@ -125,8 +127,8 @@ class PlannerNode(Node):
         self._setpoint_pub = self.create_publisher(SampleBlock, SETPOINT_TOPIC, stream_qos(1000))
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_service(PlanMotion, "~/plan", self._on_plan, callback_group=requests)
-        self.create_subscription(SampleBlock, "~/trajectory", self._on_trajectory, stream_qos(10),
-                                 callback_group=requests)
+        self._trajectory_sub = self.create_subscription(SampleBlock, "~/trajectory", self._on_trajectory,
+                                                        stream_qos(10), callback_group=requests)
         self.create_timer(self.diagnostics_period_s, self._publish_diagnostics, callback_group=timers)
         if self.pace_setpoints:
             period = max(0.001, min(0.01, 0.25 * self.block_size / self.planner.sample_rate))
@@ -162,6 +164,7 @@ class PlannerNode(Node):
         if p["setup_file"]:
             try:
                 setup = load_setup(p["setup_file"])
+                check_setup_matches(setup, hexapod, p["setup_file"])
             except (ConfigError, OSError) as exc:
                 raise ParameterError(f"parameter 'setup_file': {exc}") from exc
             datum, payload = tuple(float(v) for v in setup.motion_datum_in_platform), setup.payload
@@ -217,14 +220,20 @@ class PlannerNode(Node):
         plan = None
         with self._lock:
             busy_ns = self._busy_until_ns - now_ns
-        if error is None and not dry_run and busy_ns > 0:
-            error = (f"busy: trajectory {self._last_id} runs for another {busy_ns * 1e-9:.3f} s; "
+            busy = busy_ns > 0 or bool(self._pending)
+        if error is None and not dry_run and busy:
+            error = (f"busy: trajectory {self._last_id} runs for another {max(busy_ns, 0) * 1e-9:.3f} s; "
                      "send again after it ends (dry_run checks are allowed meanwhile)")
         if error is None and not (math.isfinite(duration_s) and duration_s >= 0):
             error = f"bad request: duration_s: expected a finite number >= 0 (0 = shortest), got {duration_s!r}"
         if error is None:
-            plan = self.planner.plan(mode, poses=poses, times=times, file=file, duration_s=duration_s,
-                                     commit=not dry_run)
+            try:
+                plan = self.planner.plan(mode, poses=poses, times=times, file=file, duration_s=duration_s,
+                                         commit=not dry_run)
+            except Exception as exc:  # a bug below must refuse the request, not take the node down
+                self.get_logger().error(f"planner failed on a {MODE_NAMES.get(mode, mode)} request:\n"
+                                        + traceback.format_exc())
+                error = f"internal error: {type(exc).__name__}: {exc}"
         accepted = plan is not None and plan.accepted
         message = plan.message if plan is not None else error
         report = plan.report if plan is not None else None
@@ -248,7 +257,6 @@ class PlannerNode(Node):
                     self._dry_runs += 1
                 else:
                     self._accepted += 1
-                    self._last_id = plan.trajectory_id
             else:
                 self._warn = True
                 self._refused += 1
@@ -282,6 +290,7 @@ class PlannerNode(Node):
         with self._lock:
             first = self._next_index
             self._next_index += n
+            self._last_id = plan.trajectory_id
             self._busy_until_ns = t0_ns + int(round(float(plan.times[-1]) * 1e9))
         blocks = []
         for k in range(0, n, self.block_size):
@@ -306,7 +315,7 @@ class PlannerNode(Node):
     def _publish_diagnostics(self):
         now = self.get_clock().now()
         with self._lock:
-            busy = now.nanoseconds < self._busy_until_ns
+            busy = now.nanoseconds < self._busy_until_ns or bool(self._pending)
             if self._warn:
                 level, message = "WARN", f"last request refused: {self._last_message}"
             else:
