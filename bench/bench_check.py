@@ -52,13 +52,16 @@ def trajectory(seconds=200.0, ramp=1.0, rate=1000.0, seed=0):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--runs", type=int, default=5)
+    ap.add_argument("--runs", type=int, default=9)
     ap.add_argument("--skip-table-build", action="store_true", help="do not time a fresh 0.1 deg table build")
     args = ap.parse_args(argv)
     h = load_hexapod()
     table = table_for_hexapod(h, progress=False)
     t, P = trajectory()
     print(f"trajectory: {t.size} poses over {t[-1]:.1f} s, 6 DOFs", flush=True)
+    t0 = time.perf_counter()
+    check_trajectory(h, t[:100], P[:100], datum_in_platform=DATUM, payload=PAYLOAD, clearance_table=table)
+    print(f"warm-up (compiles the kernels, or loads them from numba's cache): {time.perf_counter() - t0:.2f} s")
     times = []
     for _ in range(args.runs):
         t0 = time.perf_counter()

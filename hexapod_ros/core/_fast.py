@@ -16,7 +16,7 @@ from numba import njit, prange
 __all__ = ["check_kernel", "central_derivatives", "rate_extremes", "ATAN_ERROR"]
 
 
-def _atan_series(degree: int = 8):
+def _atan_series(degree: int = 8):  # the kernel evaluates exactly degree + 1 = 9 coefficients
     """Coefficients c_k of atan(x) = x * sum_k c_k x^(2k) on [0, 1] (a Chebyshev fit), and its largest error there.
 
     The joint angles are the kernel's costliest part with the C library's atan2/asin (24 a pose); this series
@@ -36,26 +36,6 @@ def _atan_series(degree: int = 8):
 
 ATAN_COEF, ATAN_ERROR = _atan_series()
 _PAD = ATAN_ERROR * 2.0 + 1e-15  # rounding of the range reduction included
-
-
-@njit(cache=True, nogil=True, inline="always", fastmath=True)
-def _atan01(x, coef):
-    s = x * x
-    acc = coef[coef.shape[0] - 1]
-    for k in range(coef.shape[0] - 2, -1, -1):
-        acc = acc * s + coef[k]
-    return x * acc
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _abs_angle(num, den, coef):
-    """|atan2(num, den)|, the series for den > 0 and the C library beyond 90 degrees."""
-    a = abs(num)
-    if den <= 0.0:
-        return math.atan2(a, den)
-    if a <= den:
-        return _atan01(a / den, coef)
-    return 0.5 * math.pi - _atan01(den / a, coef)
 
 
 @njit(cache=True, nogil=True, fastmath=True)
@@ -123,11 +103,16 @@ def check_kernel(P, V, A, s, b, ab_u, ab_w, ab_n, cd_u, cd_w, cd_n, load_mass, l
     for angles; 0-5 AB, 6-11 CD for clearance) gave each.
     """
     n = P.shape[0]
+    ab_inv0, ab_inv1, cd_inv0, cd_inv1 = 1.0 / ab_lim[0], 1.0 / ab_lim[1], 1.0 / cd_lim[0], 1.0 / cd_lim[1]
+    k0, k1, k2, k3, k4, k5, k6, k7, k8 = coef[0], coef[1], coef[2], coef[3], coef[4], coef[5], coef[6], coef[7], coef[8]
     nchunk = (n + 1023) // 1024
     for c in prange(nchunk):
         T = np.empty((6, 6))
         w = np.empty(6)
         F = np.empty(6)
+        num = np.empty(24)
+        den = np.empty(24)
+        ang = np.empty(24)
         for i in range(c * 1024, min(n, (c + 1) * 1024)):
             x, y, z = P[i, 0], P[i, 1], P[i, 2]
             cr, sr = math.cos(P[i, 3]), math.sin(P[i, 3])
@@ -159,12 +144,12 @@ def check_kernel(P, V, A, s, b, ab_u, ab_w, ab_n, cd_u, cd_w, cd_n, load_mass, l
                 if L < lmin:
                     lmin, ilmin = L, j
                 ux, uy, uz = lx / L, ly / L, lz / L
-                # base (AB) joint
+                # base (AB) joint: numerators and denominators of |alpha| = atan(|cw| / cz), |beta| = asin(|cx|)
                 cx = ux * ab_u[j, 0] + uy * ab_u[j, 1] + uz * ab_u[j, 2]
                 cw = ux * ab_w[j, 0] + uy * ab_w[j, 1] + uz * ab_w[j, 2]
                 cz = ux * ab_n[0] + uy * ab_n[1] + uz * ab_n[2]
-                a1 = _abs_angle(cw, cz, coef) + pad
-                b1 = _abs_angle(cx, math.sqrt(max(0.0, 1.0 - cx * cx)), coef) + pad
+                num[4 * j], den[4 * j] = abs(cw), cz
+                num[4 * j + 1], den[4 * j + 1] = abs(cx), math.sqrt(max(0.0, 1.0 - cx * cx))
                 # platform (CD) joint: -l_hat in platform (datum) axes
                 px = -(r00 * ux + r10 * uy + r20 * uz)
                 py = -(r01 * ux + r11 * uy + r21 * uz)
@@ -172,17 +157,36 @@ def check_kernel(P, V, A, s, b, ab_u, ab_w, ab_n, cd_u, cd_w, cd_n, load_mass, l
                 cx = px * cd_u[j, 0] + py * cd_u[j, 1] + pz * cd_u[j, 2]
                 cw = px * cd_w[j, 0] + py * cd_w[j, 1] + pz * cd_w[j, 2]
                 cz = px * cd_n[0] + py * cd_n[1] + pz * cd_n[2]
-                a2 = _abs_angle(cw, cz, coef) + pad
-                b2 = _abs_angle(cx, math.sqrt(max(0.0, 1.0 - cx * cx)), coef) + pad
+                num[4 * j + 2], den[4 * j + 2] = abs(cw), cz
+                num[4 * j + 3], den[4 * j + 3] = abs(cx), math.sqrt(max(0.0, 1.0 - cx * cx))
+                # column j of T_L (eq. 8): [u; r x u]
+                T[0, j], T[1, j], T[2, j] = ux, uy, uz
+                T[3, j] = ry * uz - rz * uy
+                T[4, j] = rz * ux - rx * uz
+                T[5, j] = rx * uy - ry * ux
+            # all 24 joint angles at once: a branch-free loop the compiler vectorises
+            for q in range(24):
+                hi = max(num[q], den[q])
+                lo = min(num[q], den[q])
+                xr = lo / hi if hi > 0.0 else 0.0
+                ss = xr * xr
+                at = xr * (k0 + ss * (k1 + ss * (k2 + ss * (k3 + ss * (k4 + ss * (k5 + ss * (k6 + ss * (k7
+                                                                                                  + ss * k8))))))))
+                ang[q] = (at if num[q] <= den[q] else 0.5 * math.pi - at) + pad
+            for q in range(24):
+                if den[q] < 0.0:  # beyond 90 degrees: the C library
+                    ang[q] = math.atan2(num[q], den[q]) + pad
+            for j in range(6):
+                a1, b1, a2, b2 = ang[4 * j], ang[4 * j + 1], ang[4 * j + 2], ang[4 * j + 3]
                 # utilisation: angle over its axis' limit
-                if a1 / ab_lim[0] > abmax:
-                    abmax, abang, iab = a1 / ab_lim[0], a1, 2 * j
-                if b1 / ab_lim[1] > abmax:
-                    abmax, abang, iab = b1 / ab_lim[1], b1, 2 * j + 1
-                if a2 / cd_lim[0] > cdmax:
-                    cdmax, cdang, icd = a2 / cd_lim[0], a2, 2 * j
-                if b2 / cd_lim[1] > cdmax:
-                    cdmax, cdang, icd = b2 / cd_lim[1], b2, 2 * j + 1
+                if a1 * ab_inv0 > abmax:
+                    abmax, abang, iab = a1 * ab_inv0, a1, 2 * j
+                if b1 * ab_inv1 > abmax:
+                    abmax, abang, iab = b1 * ab_inv1, b1, 2 * j + 1
+                if a2 * cd_inv0 > cdmax:
+                    cdmax, cdang, icd = a2 * cd_inv0, a2, 2 * j
+                if b2 * cd_inv1 > cdmax:
+                    cdmax, cdang, icd = b2 * cd_inv1, b2, 2 * j + 1
                 if has_table:
                     c1 = _lookup(table, inv_step, a1, b1)
                     if c1 < cmin:
@@ -190,11 +194,6 @@ def check_kernel(P, V, A, s, b, ab_u, ab_w, ab_n, cd_u, cd_w, cd_n, load_mass, l
                     c2 = _lookup(table, inv_step, a2, b2)
                     if c2 < cmin:
                         cmin, icl = c2, 6 + j
-                # column j of T_L (eq. 8): [u; r x u]
-                T[0, j], T[1, j], T[2, j] = ux, uy, uz
-                T[3, j] = ry * uz - rz * uy
-                T[4, j] = rz * ux - rx * uz
-                T[5, j] = rx * uy - ry * ux
             # the load about the datum: weight and d'Alembert inertia of each body, plus the external wrench
             for k in range(6):
                 w[k] = ext[i, k] if has_ext else 0.0
