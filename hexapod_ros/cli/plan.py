@@ -42,12 +42,12 @@ def _workspace(args, hexapod, datum, table) -> int:
                           for k, v in rom.items()}, indent=2))
         return 0
     print(f"Range of motion from home, each DOF alone (datum {list(datum)}):")
-    print(f"{'DOF':6s} {'max':>10s} {'limited by':>18s} {'min':>10s} {'limited by':>18s}")
+    print(f"{'DOF':6s} {'max':>10s} {'limited by':>28s} {'min':>10s} {'limited by':>28s}")
     for dof in DOFS:
         r = rom[dof]
         conv = (lambda v: f"{v:.3f} m") if dof in DOFS[:3] else (lambda v: f"{math.degrees(v):.1f} deg")
-        print(f"{dof:6s} {conv(r['max']):>10s} {r['max_constraint']:>18s} {conv(r['min']):>10s} "
-              f"{r['min_constraint']:>18s}")
+        by = {key: f"{r[key + '_limited_by']} ({r[key + '_constraint']})" for key in ("max", "min")}
+        print(f"{dof:6s} {conv(r['max']):>10s} {by['max']:>28s} {conv(r['min']):>10s} {by['min']:>28s}")
     return 0
 
 
@@ -72,6 +72,17 @@ def sine_trajectory(dof: str, amplitude: float, frequency: float, periods: int, 
     P = np.zeros((t.size, 6))
     P[:, DOFS.index(dof)] = amplitude * env * np.sin(2 * np.pi * frequency * (t - n_ramp / rate))
     return t, P
+
+
+def _write_if_safe(args, t, P, report) -> int:
+    """Write the trajectory to ``args.out`` only when it passed; print the report either way."""
+    if not report.passed:
+        print(report.table(), file=sys.stderr)
+        print("nothing written: the motion is not safe", file=sys.stderr)
+        return 1
+    write_csv(args.out, t, P)
+    print(f"wrote {args.out}: {t.size} samples, {t[-1]:.3f} s", file=sys.stderr)
+    return _report(args, report)
 
 
 def _report(args, report) -> int:
@@ -119,13 +130,7 @@ def main(argv=None) -> int:
         if args.cmd == "sine":
             t, P = sine_trajectory(args.dof, args.amplitude, args.frequency, args.periods, args.ramp, args.rate)
             report = check_trajectory(hexapod, t, P, datum_in_platform=datum, payload=payload, clearance_table=table)
-            if not report.passed:
-                print(report.table(), file=sys.stderr)
-                print("nothing written: the trajectory is not safe", file=sys.stderr)
-                return 1
-            write_csv(args.out, t, P)
-            print(f"wrote {args.out}: {t.size} samples, {t[-1]:.3f} s", file=sys.stderr)
-            return _report(args, report)
+            return _write_if_safe(args, t, P, report)
         traj = read_trajectory_file(args.file)
         if args.cmd == "move" or isinstance(traj, PoseSequence):
             if not isinstance(traj, PoseSequence):
@@ -134,12 +139,7 @@ def main(argv=None) -> int:
             t, P, report = plan_sequence(hexapod, traj.poses, sample_rate=rate, duration=traj.move_time_s,
                                          datum_in_platform=datum, payload=payload, clearance_table=table)
             if args.cmd == "move":
-                if not report.passed:
-                    print(report.table(), file=sys.stderr)
-                    print("nothing written: the planned motion is not safe", file=sys.stderr)
-                    return 1
-                write_csv(args.out, t, P)
-                print(f"wrote {args.out}: {t.size} samples, {t[-1]:.3f} s", file=sys.stderr)
+                return _write_if_safe(args, t, P, report)
             return _report(args, report)
         report = check_trajectory(hexapod, traj.times, traj.poses, datum_in_platform=datum, payload=payload,
                                   clearance_table=table)
