@@ -186,6 +186,19 @@ def experiment_phases(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return a[None, :, :] + b[:, None, :] + (2 * np.pi * ie / n_u)[:, :, None]
 
 
+def _odd_power(r: np.ndarray, p: int) -> np.ndarray:
+    """r^(2p - 1) for an integer p >= 1; by repeated squaring when p is a power of two (numpy's float ** int is a
+    slow pow call per element): r^(2p - 2) = (r^2)^(2^m - 1) = r^2 * r^4 * ... * r^(2^m) for p = 2^m."""
+    if p >= 1 and (p & (p - 1)) == 0:
+        q = r * r
+        acc = np.ones_like(r)
+        for _ in range(int(round(math.log2(p)))):
+            acc *= q
+            q *= q
+        return acc * r
+    return r ** (2 * p - 1)
+
+
 def _objective_factory(weights: np.ndarray, lines: np.ndarray, n_u: int, n: int):
     """l_2p objective of eq. 11 over every signal of a realization, and its analytical gradient.
 
@@ -207,7 +220,7 @@ def _objective_factory(weights: np.ndarray, lines: np.ndarray, n_u: int, n: int)
         x = np.fft.irfft(X, n=n, axis=-1)  # (2, e, i, n), unit rms
         m = np.abs(x).max()
         r = x / m
-        r2p1 = r ** (2 * p - 1)
+        r2p1 = _odd_power(r, p)  # r^(2p - 1)
         S = np.sum(r2p1 * r)
         count = x.size
         logJ = (math.log(S / count) + 2 * p * math.log(m)) / (2 * p)
@@ -232,40 +245,59 @@ def realization_crest_factors(amp: np.ndarray, lines: np.ndarray, phases: np.nda
 
 def optimise_phases(amp: np.ndarray, lines: np.ndarray, n_u: int, a0: np.ndarray, b0: np.ndarray, *,
                     n_opt: int | None = None, p_schedule=(2, 4, 8, 16, 32, 64, 128, 256), maxiter: int = 300,
-                    progress=None):
+                    starts: int = 1, rng: np.random.Generator | None = None, progress=None):
     """Crest-factor optimisation of a realization's phases (eq. 11, p raised step by step).
 
     ``amp`` (F,) displacement amplitudes, ``lines`` (F,) harmonic indices, ``a0``/``b0`` (n_u, F) starting phases.
-    The signals are evaluated on ``n_opt`` samples a period (default: 64 per period of the highest line, a power of
-    two). Returns ``(a, b, info)`` with ``info["history"]`` the worst crest factor after each step of p.
+    The signals are evaluated on ``n_opt`` samples a period (default: about 22 per period of the highest line, a
+    power of two; the crest factors reported by :func:`realization_crest_factors` use the full period). With
+    ``starts`` > 1, that many starting points (the given one and random ones from ``rng``) go through the first
+    three steps of p and the best continues: the landscape has many local minima. Returns ``(a, b, info)`` with
+    ``info["history"]`` the worst crest factor after each step of p.
     """
     F = lines.size
     if n_opt is None:
-        n_opt = int(2 ** math.ceil(math.log2(max(256, 64 * int(lines.max())))))
+        n_opt = int(2 ** math.ceil(math.log2(max(256, 22 * int(lines.max())))))
     omega = lines.astype(float)  # omega in units of 2 pi f0: the scale cancels in a crest factor
     weights = np.stack([amp, amp * omega ** 2])
     f = _objective_factory(weights, lines, n_u, n_opt)
-    theta = np.concatenate([a0.ravel(), b0.ravel()])
-    history = []
 
     def worst(th):
         a, b = th[: n_u * F].reshape(n_u, F), th[n_u * F:].reshape(n_u, F)
         return float(realization_crest_factors(amp, lines, experiment_phases(a, b), n_opt, 1.0).max())
 
-    best_theta, best_cf = theta.copy(), worst(theta)
-    for p in p_schedule:
-        res = minimize(f, theta, args=(p,), jac=True, method="L-BFGS-B",
-                       options=dict(maxiter=maxiter, gtol=1e-12, ftol=1e-15))
-        theta = res.x
-        cf = worst(theta)
-        history.append((p, cf))
-        if cf < best_cf:
-            best_theta, best_cf = theta.copy(), cf
-        if progress is not None:
-            progress(p, cf)
-    a = np.mod(best_theta[: n_u * F].reshape(n_u, F), 2 * np.pi)
-    b = np.mod(best_theta[n_u * F:].reshape(n_u, F), 2 * np.pi)
-    return a, b, {"history": history, "n_opt": n_opt, "worst_crest_factor": best_cf}
+    def run(theta, schedule, history):
+        best_theta, best_cf = theta.copy(), worst(theta)
+        for p in schedule:
+            res = minimize(f, theta, args=(p,), jac=True, method="L-BFGS-B",
+                           options=dict(maxiter=maxiter, gtol=1e-12, ftol=1e-15))
+            theta = res.x
+            cf = worst(theta)
+            history.append((p, cf))
+            if cf < best_cf:
+                best_theta, best_cf = theta.copy(), cf
+            if progress is not None:
+                progress(p, cf)
+        return best_theta, best_cf
+
+    head, tail = tuple(p_schedule[:3]), tuple(p_schedule[3:])
+    rng = rng if rng is not None else np.random.default_rng(0)
+    candidates = [np.concatenate([a0.ravel(), b0.ravel()])]
+    candidates += [np.concatenate([x.ravel() for x in random_phases(rng, n_u, F)]) for _ in range(starts - 1)]
+    best = None
+    for theta in candidates:
+        history = []
+        th, cf = run(theta, head if starts > 1 else tuple(p_schedule), history)
+        if best is None or cf < best[1]:
+            best = (th, cf, history)
+    theta, cf, history = best
+    if starts > 1 and tail:
+        th, cf2 = run(theta, tail, history)
+        if cf2 < cf:
+            theta, cf = th, cf2
+    a = np.mod(theta[: n_u * F].reshape(n_u, F), 2 * np.pi)
+    b = np.mod(theta[n_u * F:].reshape(n_u, F), 2 * np.pi)
+    return a, b, {"history": history, "n_opt": n_opt, "worst_crest_factor": cf, "starts": starts}
 
 
 # ------------------------------------------------------------------------------------------------ the design
