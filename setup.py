@@ -58,6 +58,7 @@ setup(
     entry_points={
         "console_scripts": [
             "hexapod-plan = hexapod_ros.cli.plan:main",
+            "hexapod-multisine = hexapod_ros.cli.multisine:main",
             "planner = hexapod_ros.nodes.planner:main",
         ],
     },

@@ -19,6 +19,7 @@ analytical gradients (one FFT per signal) and scipy's L-BFGS-B.
 from __future__ import annotations
 
 import math
+import numbers
 import time
 from dataclasses import dataclass, field
 
@@ -29,7 +30,7 @@ from hexapod_ros.core.geometry import DOFS
 
 __all__ = ["MultisineError", "MultisineSpec", "excited_lines", "relative_amplitudes",
            "multisine", "crest_factor", "schroeder_phases", "random_phases", "experiment_phases",
-           "optimise_phases", "realization_crest_factors", "Design", "design_multisine", "ramp_coefficients",
+           "optimise_phases", "realization_crest_factors", "Design", "design_multisine", "smoothstep",
            "experiment_signal", "SPECTRA", "SEGMENT_RAMP_IN", "SEGMENT_EXCITATION", "SEGMENT_RAMP_OUT"]
 
 SPECTRA = ("flat_displacement", "flat_acceleration", "weighted")
@@ -96,6 +97,8 @@ class MultisineSpec:
         if abs(n - round(n)) > 1e-9 * n:
             raise MultisineError(f"resolution {self.resolution:g} Hz does not divide the period into whole samples at "
                                  f"{self.sample_rate:g} Hz (sample_rate / resolution = {n:.6g})")
+        if self.f_min < 0:
+            raise MultisineError(f"band: f_min {self.f_min:g} Hz is negative")
         if self.f_min > self.f_max:
             raise MultisineError(f"band: f_min {self.f_min:g} Hz is above f_max {self.f_max:g} Hz")
         if self.f_max >= self.sample_rate / 2:
@@ -104,9 +107,10 @@ class MultisineSpec:
         if self.f_max < self.resolution:
             raise MultisineError(f"band: f_max {self.f_max:g} Hz is below the resolution {self.resolution:g} Hz: "
                                  "no line to excite")
-        if isinstance(self.periods, bool) or not isinstance(self.periods, int) or self.periods < 1:
+        if isinstance(self.periods, bool) or not isinstance(self.periods, numbers.Integral) or self.periods < 1:
             raise MultisineError(f"periods: expected a whole number >= 1, got {self.periods!r}")
-        if isinstance(self.realizations, bool) or not isinstance(self.realizations, int) or self.realizations < 1:
+        if (isinstance(self.realizations, bool) or not isinstance(self.realizations, numbers.Integral)
+                or self.realizations < 1):
             raise MultisineError(f"realizations: expected a whole number >= 1, got {self.realizations!r}")
         if self.ramp_s < 0 or abs(self.ramp_s * self.sample_rate - round(self.ramp_s * self.sample_rate)) > 1e-6:
             raise MultisineError(f"ramp_s: {self.ramp_s:g} s is not a whole number of samples at "
@@ -117,6 +121,8 @@ class MultisineSpec:
         if lines.size == 0:
             raise MultisineError(f"band [{self.f_min:g}, {self.f_max:g}] Hz holds no line of the "
                                  f"{self.resolution:g} Hz grid")
+        if self.spectrum != "weighted" and self.weights is not None:
+            raise MultisineError(f"weights: only used with spectrum 'weighted', not {self.spectrum!r}")
         if self.spectrum == "weighted":
             w = np.asarray(self.weights if self.weights is not None else [], dtype=float)
             if w.shape != lines.shape or not np.isfinite(w).all() or (w <= 0).any():
@@ -281,7 +287,8 @@ def optimise_phases(amp: np.ndarray, lines: np.ndarray, n_u: int, a0: np.ndarray
         return best_theta, best_cf
 
     head, tail = tuple(p_schedule[:3]), tuple(p_schedule[3:])
-    rng = rng if rng is not None else np.random.default_rng(0)
+    if starts > 1 and rng is None:
+        raise MultisineError("optimise_phases: starts > 1 needs an rng for the extra starting points")
     candidates = [np.concatenate([a0.ravel(), b0.ravel()])]
     candidates += [np.concatenate([x.ravel() for x in random_phases(rng, n_u, F)]) for _ in range(starts - 1)]
     best = None
@@ -369,7 +376,7 @@ def design_multisine(spec: MultisineSpec, optimise: bool = True, progress=None, 
         a0, b0 = random_phases(rng, n_u, F)
         if optimise:
             cb = None if progress is None else (lambda p, cf, r=r: progress(r, p, cf))
-            A[r], B[r], info = optimise_phases(rel, lines, n_u, a0, b0, progress=cb, **options)
+            A[r], B[r], info = optimise_phases(rel, lines, n_u, a0, b0, progress=cb, rng=rng, **options)
             history.append(info["history"])
         else:
             A[r], B[r] = a0, b0
@@ -381,51 +388,40 @@ def design_multisine(spec: MultisineSpec, optimise: bool = True, progress=None, 
                   time.perf_counter() - t0, optimise)
 
 
-def ramp_coefficients(value: float, slope: float, curvature: float, duration: float) -> np.ndarray:
-    """Quintic p(tau), tau in [0, 1], from rest (p = p' = p'' = 0 at 0) to the given value, slope and curvature
-    (per second, per second squared) at tau = 1: a ramp-in C2-continuous into the multisine. Coefficients c0..c5."""
-    v, s, c = value, slope * duration, curvature * duration ** 2
-    # p = c3 t^3 + c4 t^4 + c5 t^5 with p(1) = v, p'(1) = s, p''(1) = c
-    M = np.array([[1.0, 1.0, 1.0], [3.0, 4.0, 5.0], [6.0, 12.0, 20.0]])
-    c3, c4, c5 = np.linalg.solve(M, [v, s, c])
-    return np.array([0.0, 0.0, 0.0, c3, c4, c5])
+def smoothstep(tau):
+    """The quintic w(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5: 0 to 1 with zero slope and curvature at both ends."""
+    tau = np.clip(np.asarray(tau, dtype=float), 0.0, 1.0)
+    return tau ** 3 * (10.0 - 15.0 * tau + 6.0 * tau ** 2)
 
 
 def experiment_signal(design: Design, experiment: int, with_ramps: bool = True):
     """The setpoint trajectory of one experiment: ``(t, poses, segment)``.
 
     ``t`` (n,) s from the first ramp-in sample; ``poses`` (n, 6) datum poses relative to home (zero in the DOFs not
-    excited); ``segment`` (n,) int8: SEGMENT_RAMP_IN, SEGMENT_EXCITATION, SEGMENT_RAMP_OUT. The ramp-in holds
-    ``ramp_s * sample_rate`` samples and starts at rest; sample 0 of period 0 follows it; the ramp-out holds as
-    many, the time reverse of the ramp-in (its last sample is one sample from rest, as the first ramp-in sample is
-    at rest). Total ``periods * period_samples + 2 * ramp samples``.
+    excited); ``segment`` (n,) int8: SEGMENT_RAMP_IN, SEGMENT_EXCITATION, SEGMENT_RAMP_OUT (the ramps are flagged
+    so that the identification can drop them). The ramp-in holds ``ramp_s * sample_rate`` samples and starts at
+    rest; sample 0 of period 0 follows it; the ramp-out holds as many and its last sample is at rest. Total
+    ``periods * period_samples + 2 * ramp samples``.
+
+    Each ramp is the multisine itself, continued before period 0 and after the last period, faded by the polynomial
+    :func:`smoothstep` over the ramp: value, slope and curvature are continuous into and out of the multisine
+    (C2), the motion starts and ends at rest, and it never exceeds the designed peak. (A polynomial matched to the
+    multisine's value, slope and curvature overshoots: up to twice the peak on the paper's SISO design.)
     """
     r, e = design.locate(experiment)
     s = design.spec
     N, P, nr, fs = s.period_samples, s.periods, s.ramp_samples if with_ramps else 0, s.sample_rate
-    w = 2 * np.pi * s.f0 * design.lines
-    ph = design.phases[r, e]  # (n_u, F)
-    amp = design.amplitudes
-    one = multisine(amp, ph, design.lines, N)  # (n_u, N)
-    body = np.tile(one, (1, P))
+    one = multisine(design.amplitudes, design.phases[r, e], design.lines, N)  # (n_u, N)
     n = P * N + 2 * nr
-    poses = np.zeros((n, 6))
+    idx = (np.arange(n) - nr) % N  # the periodic continuation: sample index within the period
+    env = np.ones(n)
     seg = np.full(n, SEGMENT_EXCITATION, dtype=np.int8)
     if nr:
         seg[:nr], seg[-nr:] = SEGMENT_RAMP_IN, SEGMENT_RAMP_OUT
-        tau_in = np.arange(nr) / nr
-        tau_out = np.arange(nr) / nr  # sample j of the ramp-out at tau = j / nr: the end state at j = 0
+        env[:nr] = smoothstep(np.arange(nr) / nr)  # w(0) = 0: the first sample is at rest
+        env[-nr:] = smoothstep(1.0 - np.arange(1, nr + 1) / nr)  # ... and w(0) = 0 for the last
+    poses = np.zeros((n, 6))
     for i, d in enumerate(s.dofs):
-        col = DOFS.index(d)
-        poses[nr:nr + P * N, col] = body[i]
-        if nr:
-            u0 = np.sum(amp[i] * np.cos(ph[i]))
-            du0 = -np.sum(amp[i] * w * np.sin(ph[i]))
-            ddu0 = -np.sum(amp[i] * w ** 2 * np.cos(ph[i]))
-            c_in = ramp_coefficients(u0, du0, ddu0, s.ramp_s)
-            poses[:nr, col] = np.polyval(c_in[::-1], tau_in)
-            # ramp-out: the time reverse of a ramp-in to the end state seen backwards (slope changes sign)
-            c_out = ramp_coefficients(u0, -du0, ddu0, s.ramp_s)
-            poses[nr + P * N:, col] = np.polyval(c_out[::-1], 1.0 - tau_out)
+        poses[:, DOFS.index(d)] = env * one[i, idx]
     t = np.arange(n) / fs
     return t, poses, seg
