@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The main job: bring the environment up, print the hexapod's range of motion (paper, Table 2), and check example
 # motions for the paper's dry cylinder: the single-frequency surge test of Table 1 (accepted), a faster and larger
-# one (refused, with what to change), and a sequence of point-to-point moves.
+# one (refused, with what to change), a sequence of point-to-point moves, and the SISO multisine design.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
@@ -31,3 +31,7 @@ set -e
 echo
 echo "== Point-to-point moves through examples/moves.yaml (minimum jerk, as fast as the limits allow)"
 hexapod-plan move examples/moves.yaml --out "$OUT/moves.csv" --setup "$SETUP" --quiet
+
+echo
+echo "== The paper's dry SISO multisine surge campaign (Table 1): design, crest factors, safety check, plots"
+hexapod-multisine design config/multisine_siso_surge.yaml --out "$OUT/siso_surge" --setup "$SETUP" --quiet
