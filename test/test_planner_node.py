@@ -3,6 +3,7 @@
 Each test gets its own rclpy Context, planner and client (so no state leaks between tests), with
 ``pace_setpoints=False`` (all blocks at once) and ``use_clearance=False`` to stay fast.
 """
+import gc
 import json
 import math
 import os
@@ -122,6 +123,9 @@ class Rig:
         self.planner.destroy_node()
         self.client.destroy_node()
         rclpy.shutdown(context=self.ctx)
+        # rclpy prints "exception was never retrieved" when it collects a task that was still waiting on a node at
+        # shutdown; collect now, inside the test, rather than after pytest's summary line
+        gc.collect()
 
 
 @pytest.fixture
@@ -227,9 +231,9 @@ def test_safe_target_is_accepted_and_published(rig_factory):
 
 
 def test_busy_until_the_last_sample_is_due(rig):
-    res = rig.call(Req.TARGET, [0.0, 0.0, 0.02, 0.0, 0.0, 0.0], duration_s=3.0)  # a slow move: busy for 3 s
+    res = rig.call(Req.TARGET, [0.0, 0.0, 0.02, 0.0, 0.0, 0.0], duration_s=6.0)  # a slow move: busy for 6 s
     assert res.accepted, res.message
-    assert res.duration_s == pytest.approx(3.0, abs=1e-3)
+    assert res.duration_s == pytest.approx(6.0, abs=1e-3)
     res2 = rig.call(Req.TARGET, [0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
     assert not res2.accepted and res2.message.startswith("busy:") and res.trajectory_id in res2.message
     assert rig.reports[-1]["accepted"] is False and rig.reports[-1]["report"] is None
@@ -241,6 +245,7 @@ def test_busy_until_the_last_sample_is_due(rig):
     # a dry run is checked from where the running plan ends
     dry = rig.call(Req.TARGET, [0.0, 0.0, 0.0, 0.0, 0.0, 0.0], dry_run=True)
     assert dry.accepted, dry.message
+    assert wait_for(lambda: sum(len(b.data) for b in rig.setpoints) >= 6 * res.n_samples, 10.0)
     time.sleep(0.2)
     assert len(rig.trajectories) == 1
     assert sum(len(b.data) for b in rig.setpoints) == 6 * res.n_samples
