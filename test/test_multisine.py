@@ -88,7 +88,7 @@ def test_energy_only_at_the_excited_lines(spectrum):
     d = design_multisine(small_spec(dofs=("y", "z", "yaw"), spectrum=spectrum, periods=3, **extra),
                          optimise=False)
     s = d.spec
-    P_, N, nr = s.periods, s.period_samples, s.ramp_samples
+    P_, N = s.periods, s.period_samples
     assert d.lines.tolist() == list(range(2, 9))
     rel = relative_amplitudes(s, d.lines)
     for i in range(d.n_experiments):

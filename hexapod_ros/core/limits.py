@@ -14,12 +14,11 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from hexapod_ros.core.dynamics import GRAVITY, Payload, leg_force_matrix, rigid_body_load, solve_leg_forces
+from hexapod_ros.core.dynamics import GRAVITY, Payload, leg_force_matrix, solve_leg_forces
 from hexapod_ros.core.geometry import Hexapod
 from hexapod_ros.core.kinematics import (Datum, KinematicsError, _as_poses, angular_acceleration,
                                          angular_velocity, rotation_matrix)
@@ -286,7 +285,7 @@ def simulate_motions(datum: Datum, times, poses, *, payload=None, external_wrenc
 
 
 class _Worst:
-    """Running worst value of one constraint across chunks."""
+    """The worst value of one constraint over a trajectory: where, when, and how many samples are beyond the limit."""
 
     def __init__(self, larger_is_worse: bool):
         self.sign = 1.0 if larger_is_worse else -1.0
@@ -306,18 +305,6 @@ class _Worst:
         if w.violations:
             w.first = offset + int(np.argmax(bad))
         return w
-
-    def update(self, values: np.ndarray, offset: int, bad: np.ndarray | None):
-        """``values`` (n, k): per sample and per actuator/joint; ``bad`` (n,) samples outside the limit."""
-        s = self.sign * values
-        flat = int(np.argmax(s))
-        i, j = divmod(flat, values.shape[1])
-        if s[i, j] > self.value:
-            self.value, self.index, self.where = float(s[i, j]), offset + i, j
-        if bad is not None and bad.any():
-            self.violations += int(bad.sum())
-            if self.first is None:
-                self.first = offset + int(np.argmax(bad))
 
     @property
     def worst(self) -> float:
@@ -342,7 +329,7 @@ def static_constraints(datum: Datum, poses, clearance_table=None) -> dict:
 
 def check_trajectory(hexapod: Hexapod, times, poses, *, datum_in_platform=(0, 0, 0, 0, 0, 0),
                      payload: Payload | None = None, external_wrench=None, start_pose=None,
-                     clearance_table=None, chunk: int = 16384, advise: bool = True) -> SafetyReport:
+                     clearance_table=None, advise: bool = True) -> SafetyReport:
     """Check a whole trajectory against every limit of ``hexapod`` (see :data:`CONSTRAINTS`).
 
     ``times`` (N,) s; ``poses`` (N, 6) datum poses relative to home; ``start_pose`` the platform's pose before the
@@ -483,7 +470,7 @@ def check_trajectory(hexapod: Hexapod, times, poses, *, datum_in_platform=(0, 0,
     report = _finish(h, results, n, float(t[-1] - t[0]), None, None)
     if advise and not report.passed:
         report.max_amplitude_scale, report.min_time_scale = _advice(
-            hexapod, t, P, report, datum_in_platform, payload, external_wrench, start_pose, clearance_table, chunk)
+            hexapod, t, P, report, datum_in_platform, payload, external_wrench, start_pose, clearance_table)
     return report
 
 
@@ -492,7 +479,7 @@ def _finish(h, results, n, duration, scale, tscale) -> SafetyReport:
     return SafetyReport(passed, n, duration, results, scale, tscale, h.digest())
 
 
-def _advice(hexapod, t, P, report, datum_in_platform, payload, wrench, start_pose, table, chunk):
+def _advice(hexapod, t, P, report, datum_in_platform, payload, wrench, start_pose, table):
     """The largest amplitude scale (about the start pose) and smallest time stretch that would pass."""
     failed = {r.name for r in report.failed}
     if not failed <= _SCALABLE or "start" in failed:
@@ -502,7 +489,7 @@ def _advice(hexapod, t, P, report, datum_in_platform, payload, wrench, start_pos
     def passes(scale=1.0, stretch=1.0):
         r = check_trajectory(hexapod, t * stretch, start + (P - start) * scale, datum_in_platform=datum_in_platform,
                              payload=payload, external_wrench=wrench, start_pose=start_pose,
-                             clearance_table=table, chunk=chunk, advise=False)
+                             clearance_table=table, advise=False)
         # a slowed-down motion is resampled before it is sent: its sample rate is not the point here
         return all(res.passed for name, res in r.results.items() if name != "sample_rate" or stretch == 1.0)
 
