@@ -277,20 +277,28 @@ def _stencil(t, pad):
 
 @njit(cache=True, parallel=True)
 def _apply(W, F, pad):
+    """Central first and second differences of ``F`` (N, C) with the weights of :func:`_stencil` (rest padding)."""
     n, ncol = F.shape
-    m = n + 2 * pad
     D1 = np.empty((n, ncol))
     D2 = np.empty((n, ncol))
-    for c in prange(ncol):
-        v = np.zeros(m)
-        for k in range(1, m - 1):
-            i0 = min(max(k - 1 - pad, 0), n - 1)
-            i1 = min(max(k - pad, 0), n - 1)
-            i2 = min(max(k + 1 - pad, 0), n - 1)
-            v[k] = W[0, k] * F[i0, c] + W[1, k] * F[i1, c] + W[2, k] * F[i2, c]
-        for k in range(pad, n + pad):
-            D1[k - pad, c] = v[k]
-            D2[k - pad, c] = W[0, k] * v[k - 1] + W[1, k] * v[k] + W[2, k] * v[k + 1]
+    nchunk = (n + 4095) // 4096
+    for q in prange(nchunk):
+        k0 = q * 4096
+        k1 = min(n, k0 + 4096)
+        for k in range(k0, k1):
+            kp = k + pad  # index on the padded time base
+            i_m2, i_m1 = max(k - 2, 0), max(k - 1, 0)
+            i_p1, i_p2 = min(k + 1, n - 1), min(k + 2, n - 1)
+            a0, a1, a2 = W[0, kp - 1], W[1, kp - 1], W[2, kp - 1]
+            b0, b1, b2 = W[0, kp], W[1, kp], W[2, kp]
+            c0, c1, c2 = W[0, kp + 1], W[1, kp + 1], W[2, kp + 1]
+            for c in range(ncol):
+                f0, f1, f2, f3, f4 = F[i_m2, c], F[i_m1, c], F[k, c], F[i_p1, c], F[i_p2, c]
+                vm = a0 * f0 + a1 * f1 + a2 * f2
+                v0 = b0 * f1 + b1 * f2 + b2 * f3
+                vp = c0 * f2 + c1 * f3 + c2 * f4
+                D1[k, c] = v0
+                D2[k, c] = b0 * vm + b1 * v0 + b2 * vp
     return D1, D2
 
 
