@@ -25,7 +25,7 @@ from hexapod_ros.core.limits import check_trajectory
 from hexapod_ros.core.multisine import (SEGMENT_EXCITATION, SEGMENT_RAMP_IN, SEGMENT_RAMP_OUT, MultisineError,
                                         MultisineSpec, crest_factor, design_multisine, experiment_phases,
                                         experiment_signal, multisine, optimise_phases, relative_amplitudes,
-                                        schroeder_phases)
+                                        random_phases, realization_crest_factors, schroeder_phases)
 from hexapod_ros.io.design import (FORMAT, DesignFileError, design_to_dict, load_design, read_design,
                                    write_crest_factors_csv, write_design, write_experiment_trajectories)
 from hexapod_ros.io.trajectory import read_trajectory_file
@@ -649,3 +649,28 @@ def test_cli_with_setup_and_optimiser(tmp_path):
     doc = read_design(tmp_path / "o" / "design.json")
     assert doc["optimisation"]["optimised"] is True and doc["spec"]["seed"] == 4
     assert doc["safety"]["datum_in_platform"][2] == -0.375 and doc["safety"]["payload_mass_kg"] == 16.67
+
+
+def test_symmetric_optimisation_keeps_orthogonality_and_mirrors_the_halves():
+    """With the halves tied (a[i + n/2] = a[i] + pi k, b[e + n/2] = b[e] + pi k), experiment e + n/2 and input
+    i + n/2 are half-period-delayed copies: equal crest factors; and every U(k) keeps orthogonal columns."""
+    lines = np.arange(3, 11)
+    amp = np.ones(lines.size)
+    n_u = 4
+    a0, b0 = random_phases(np.random.default_rng(3), n_u, lines.size)
+    a, b, info = optimise_phases(amp, lines, n_u, a0, b0, p_schedule=(2, 8), maxiter=60, symmetric=True)
+    assert info["symmetric"]
+    np.testing.assert_allclose(np.cos(a[2:] - a[:2] - np.pi * lines), 1.0, atol=1e-12)
+    np.testing.assert_allclose(np.cos(b[2:] - b[:2] - np.pi * lines), 1.0, atol=1e-12)
+    phases = experiment_phases(a, b)  # (e, i, F)
+    cf = realization_crest_factors(amp, lines, phases, 256, 1.0)
+    np.testing.assert_allclose(cf[:2], cf[2:], rtol=1e-9)
+    np.testing.assert_allclose(cf[:, :2], cf[:, 2:], rtol=1e-9)
+    U = np.exp(1j * phases)  # [e, i, k]
+    for k in range(lines.size):
+        Uk = U[:, :, k].T  # inputs x experiments
+        np.testing.assert_allclose(Uk.conj().T @ Uk, n_u * np.eye(n_u), atol=1e-12)
+    # and untied, the halves are free (no such copies)
+    a2, b2, _ = optimise_phases(amp, lines, n_u, a0, b0, p_schedule=(2, 8), maxiter=60, symmetric=False)
+    cf2 = realization_crest_factors(amp, lines, experiment_phases(a2, b2), 256, 1.0)
+    assert np.abs(cf2[:2] - cf2[2:]).max() > 1e-6

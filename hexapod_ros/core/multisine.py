@@ -249,62 +249,96 @@ def realization_crest_factors(amp: np.ndarray, lines: np.ndarray, phases: np.nda
     return np.stack([crest_factor(d), crest_factor(acc)], axis=-1)
 
 
+def _tie_halves(n_u: int, lines: np.ndarray, symmetric: bool):
+    """Maps between the free phases and (a, b) of :func:`experiment_phases`.
+
+    With ``symmetric`` (n_u even) the second half of the inputs and of the experiments repeats the first half a
+    half-period later: a[i + n_u/2] = a[i] + pi k and b[e + n_u/2] = b[e] + pi k. Then input i + n_u/2 in
+    experiment e, and input i in experiment e + n_u/2, are the signal of input i in experiment e delayed by half a
+    period (and sign-flipped for odd e or odd i): the same crest factors, for a quarter of the signals to optimise.
+    Any a and b keep the orthogonality, so these do too.
+    """
+    F = lines.size
+    if not (symmetric and n_u % 2 == 0):
+        def expand(th):
+            return th[: n_u * F].reshape(n_u, F), th[n_u * F:].reshape(n_u, F)
+
+        def reduce(ga, gb):
+            return np.concatenate([ga.ravel(), gb.ravel()])
+
+        def pack(a, b):
+            return np.concatenate([a.ravel(), b.ravel()])
+        return expand, reduce, pack
+    h = n_u // 2
+    shift = np.pi * lines[None, :]
+
+    def expand(th):
+        ah, bh = th[: h * F].reshape(h, F), th[h * F:].reshape(h, F)
+        return np.concatenate([ah, ah + shift]), np.concatenate([bh, bh + shift])
+
+    def reduce(ga, gb):
+        return np.concatenate([(ga[:h] + ga[h:]).ravel(), (gb[:h] + gb[h:]).ravel()])
+
+    def pack(a, b):
+        return np.concatenate([a[:h].ravel(), b[:h].ravel()])
+    return expand, reduce, pack
+
+
 def optimise_phases(amp: np.ndarray, lines: np.ndarray, n_u: int, a0: np.ndarray, b0: np.ndarray, *,
                     n_opt: int | None = None, p_schedule=(2, 4, 8, 16, 32, 64, 128, 256), maxiter: int = 300,
-                    starts: int = 1, rng: np.random.Generator | None = None, progress=None):
+                    starts: int = 1, rng: np.random.Generator | None = None, symmetric: bool = True,
+                    progress=None):
     """Crest-factor optimisation of a realization's phases (eq. 11, p raised step by step).
 
     ``amp`` (F,) displacement amplitudes, ``lines`` (F,) harmonic indices, ``a0``/``b0`` (n_u, F) starting phases.
     The signals are evaluated on ``n_opt`` samples a period (default: about 22 per period of the highest line, a
-    power of two; the crest factors reported by :func:`realization_crest_factors` use the full period). With
-    ``starts`` > 1, that many starting points (the given one and random ones from ``rng``) go through the first
-    three steps of p and the best continues: the landscape has many local minima. Returns ``(a, b, info)`` with
-    ``info["history"]`` the worst crest factor after each step of p.
+    power of two; the crest factors reported by :func:`realization_crest_factors` use the full period).
+    ``symmetric`` (for an even n_u) ties the second half of the inputs and experiments to the first (see
+    :func:`_tie_halves`): fewer signals to balance, lower crest factors and about four times faster. ``starts`` > 1
+    runs that many whole optimisations (the given start, then random ones from ``rng``) and keeps the best: the
+    landscape has many local minima. Returns ``(a, b, info)``; ``info["history"]`` holds the worst crest factor
+    after each step of p of the kept run.
     """
     F = lines.size
     if n_opt is None:
         n_opt = int(2 ** math.ceil(math.log2(max(256, 22 * int(lines.max())))))
+    if starts > 1 and rng is None:
+        raise MultisineError("optimise_phases: starts > 1 needs an rng for the extra starting points")
     omega = lines.astype(float)  # omega in units of 2 pi f0: the scale cancels in a crest factor
     weights = np.stack([amp, amp * omega ** 2])
-    f = _objective_factory(weights, lines, n_u, n_opt)
+    f_full = _objective_factory(weights, lines, n_u, n_opt)
+    expand, reduce, pack = _tie_halves(n_u, lines, symmetric)
+
+    def f(th, p):
+        a, b = expand(th)
+        v, g = f_full(np.concatenate([a.ravel(), b.ravel()]), p)
+        return v, reduce(g[: n_u * F].reshape(n_u, F), g[n_u * F:].reshape(n_u, F))
 
     def worst(th):
-        a, b = th[: n_u * F].reshape(n_u, F), th[n_u * F:].reshape(n_u, F)
+        a, b = expand(th)
         return float(realization_crest_factors(amp, lines, experiment_phases(a, b), n_opt, 1.0).max())
 
-    def run(theta, schedule, history):
-        best_theta, best_cf = theta.copy(), worst(theta)
-        for p in schedule:
+    best = None
+    for s in range(starts):
+        a_s, b_s = (a0, b0) if s == 0 else random_phases(rng, n_u, F)
+        theta = pack(a_s, b_s)
+        kept, kept_cf, history = theta.copy(), worst(theta), []
+        for p in p_schedule:
             res = minimize(f, theta, args=(p,), jac=True, method="L-BFGS-B",
                            options=dict(maxiter=maxiter, gtol=1e-12, ftol=1e-15))
             theta = res.x
             cf = worst(theta)
             history.append((p, cf))
-            if cf < best_cf:
-                best_theta, best_cf = theta.copy(), cf
+            if cf < kept_cf:
+                kept, kept_cf = theta.copy(), cf
             if progress is not None:
                 progress(p, cf)
-        return best_theta, best_cf
-
-    head, tail = tuple(p_schedule[:3]), tuple(p_schedule[3:])
-    if starts > 1 and rng is None:
-        raise MultisineError("optimise_phases: starts > 1 needs an rng for the extra starting points")
-    candidates = [np.concatenate([a0.ravel(), b0.ravel()])]
-    candidates += [np.concatenate([x.ravel() for x in random_phases(rng, n_u, F)]) for _ in range(starts - 1)]
-    best = None
-    for theta in candidates:
-        history = []
-        th, cf = run(theta, head if starts > 1 else tuple(p_schedule), history)
-        if best is None or cf < best[1]:
-            best = (th, cf, history)
+        if best is None or kept_cf < best[1]:
+            best = (kept, kept_cf, history)
     theta, cf, history = best
-    if starts > 1 and tail:
-        th, cf2 = run(theta, tail, history)
-        if cf2 < cf:
-            theta, cf = th, cf2
-    a = np.mod(theta[: n_u * F].reshape(n_u, F), 2 * np.pi)
-    b = np.mod(theta[n_u * F:].reshape(n_u, F), 2 * np.pi)
-    return a, b, {"history": history, "n_opt": n_opt, "worst_crest_factor": cf, "starts": starts}
+    a, b = expand(theta)
+    return (np.mod(a, 2 * np.pi), np.mod(b, 2 * np.pi),
+            {"history": history, "n_opt": n_opt, "worst_crest_factor": cf, "starts": starts, "symmetric": symmetric})
 
 
 # ------------------------------------------------------------------------------------------------ the design
