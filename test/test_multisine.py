@@ -674,3 +674,15 @@ def test_symmetric_optimisation_keeps_orthogonality_and_mirrors_the_halves():
     a2, b2, _ = optimise_phases(amp, lines, n_u, a0, b0, p_schedule=(2, 8), maxiter=60, symmetric=False)
     cf2 = realization_crest_factors(amp, lines, experiment_phases(a2, b2), 256, 1.0)
     assert np.abs(cf2[:2] - cf2[2:]).max() > 1e-6
+
+
+def test_more_starts_never_do_worse_and_need_an_rng():
+    lines = np.arange(3, 11)
+    amp = np.ones(lines.size)
+    a0, b0 = random_phases(np.random.default_rng(4), 2, lines.size)
+    kw = dict(p_schedule=(2, 8), maxiter=40)
+    _, _, one = optimise_phases(amp, lines, 2, a0, b0, **kw)
+    _, _, three = optimise_phases(amp, lines, 2, a0, b0, starts=3, rng=np.random.default_rng(9), **kw)
+    assert three["worst_crest_factor"] <= one["worst_crest_factor"] + 1e-12  # the first start is the same run
+    with pytest.raises(MultisineError, match="rng"):
+        optimise_phases(amp, lines, 2, a0, b0, starts=2, **kw)

@@ -132,6 +132,16 @@ def _check_table(checks, design) -> str:
     return "\n".join(rows)
 
 
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected at least 1, got {v}")
+    return v
+
+
 def _optimiser_steps() -> int | None:
     try:
         return len(inspect.signature(optimise_phases).parameters["p_schedule"].default)
@@ -141,7 +151,7 @@ def _optimiser_steps() -> int | None:
 
 def _design(args, spec):
     steps = _optimiser_steps()
-    total = spec.realizations * steps if (steps and not args.no_optimise) else None
+    total = spec.realizations * steps * args.starts if (steps and not args.no_optimise) else None
     bar = None
     if not args.quiet and not args.no_optimise:
         from tqdm import tqdm
@@ -154,7 +164,7 @@ def _design(args, spec):
             bar.update(1)
 
     try:
-        return design_multisine(spec, optimise=not args.no_optimise, progress=progress)
+        return design_multisine(spec, optimise=not args.no_optimise, progress=progress, starts=args.starts)
     finally:
         if bar is not None:
             bar.close()
@@ -279,6 +289,9 @@ def main(argv=None) -> int:
     d.add_argument("--no-clearance", action="store_true", help="skip the yoke clearance table")
     d.add_argument("--no-optimise", action="store_true", help="random phases, no crest-factor optimisation")
     d.add_argument("--quiet", action="store_true", help="no progress bars")
+    d.add_argument("--starts", type=_positive_int, default=1,
+                   help="whole optimisations per realization from different random starts, the best kept "
+                        "(default 1; the crest factor varies by a few hundredths between starts)")
     g = d.add_argument_group("overrides of the spec's keys")
     g.add_argument("--seed", type=int)
     g.add_argument("--dofs", help="comma-separated, e.g. x,y")
