@@ -316,3 +316,11 @@ def leg_forces(h, traj: Smooth, bodies, datum_t=(0.0, 0.0, 0.0), t=None):
     T, _ = leg_force_system(h, traj.poses(t), datum_t)
     w = rigid_loads(h, traj, bodies, datum_t, t)
     return np.linalg.solve(T, w[..., None])[..., 0]
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """rclpy prints "exception was never retrieved" when it collects a task left waiting on a destroyed node; collect
+    before pytest prints its summary, so that the summary stays the last line."""
+    import gc
+
+    gc.collect()

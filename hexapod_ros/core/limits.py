@@ -24,6 +24,7 @@ from hexapod_ros.core.kinematics import (Datum, KinematicsError, _as_poses, angu
                                          angular_velocity, rotation_matrix)
 
 __all__ = ["CONSTRAINTS", "ConstraintResult", "SafetyReport", "TrajectoryError", "check_trajectory",
+           "search_scale", "ScaleSearch", "margin_of", "UNSCALABLE",
            "motion_arrays", "pose_derivatives", "simulate_motions", "static_constraints"]
 
 # name: (unit, what is limited)
@@ -479,31 +480,148 @@ def _finish(h, results, n, duration, scale, tscale) -> SafetyReport:
     return SafetyReport(passed, n, duration, results, scale, tscale, h.digest())
 
 
+# constraints that no amplitude scale can fix (they do not depend on the poses' size)
+UNSCALABLE = frozenset({"time", "sample_rate"})
+
+
+@dataclass
+class ScaleSearch:
+    """Result of :func:`search_scale`: ``scale`` passes (0 if none does), ``capped`` when ``max_scale`` passed
+    (the true largest scale is larger), ``checks`` the number of trajectory checks run, ``reason`` why the
+    search stopped early (a constraint no scale fixes)."""
+
+    scale: float
+    capped: bool = False
+    checks: int = 0
+    reason: str = ""
+
+
+def margin_of(report: SafetyReport) -> float:
+    """The report's smallest margin relative to its limit over the amplitude-driven constraints: >= 0 when they
+    all pass, < 0 when one fails. Each margin is close to linear in the amplitude scale (lengths, rates, forces and
+    angles move in proportion to a small motion), which is what lets :func:`search_scale` interpolate."""
+    vals = [r.margin / (abs(r.limit) if r.limit else 1.0) for r in report.results.values()
+            if r.name not in UNSCALABLE and r.margin is not None and math.isfinite(r.margin)]
+    return min(vals) if vals else math.inf
+
+
+def _first_root(ra: SafetyReport, rb: SafetyReport, sa: float, sb: float) -> float:
+    """The smallest scale at which a constraint's margin, interpolated linearly between the reports at ``sa`` and
+    ``sb`` (each constraint on its own, in its own unit), reaches zero; NaN if no margin decreases."""
+    roots = []
+    for name, a in ra.results.items():
+        b = rb.results.get(name)
+        if name in UNSCALABLE or b is None or a.margin is None or b.margin is None:
+            continue
+        ma, mb = float(a.margin), float(b.margin)
+        if math.isfinite(ma) and math.isfinite(mb) and mb < ma:
+            roots.append(sa + (sb - sa) * ma / (ma - mb))
+    return min(roots) if roots else math.nan
+
+
+def search_scale(hexapod, t, poses, check_kwargs=None, tol: float = 1e-3, *, max_scale: float = 64.0,
+                 min_scale: float = 1e-6, guess: float | None = None,
+                 known: dict | None = None, center=None) -> ScaleSearch:
+    """The largest amplitude scale that passes, with the details (see :func:`largest_passing_scale`).
+
+    A safeguarded secant between the largest passing and the smallest failing scale found so far (or, while none
+    fails, extrapolating from the two largest passing ones): each step checks the smallest scale at which one
+    constraint's margin, interpolated linearly, reaches zero, kept at least ``tol / 2`` (relative)
+    inside the bracket so that the bracket closes, and falls back to bisection (or to doubling while no failing
+    scale is known) when the interpolation is of no use. Pass or fail is always the check's own verdict.
+    Typically 4 to 7 checks. ``known`` maps scales already checked to their :class:`SafetyReport`, e.g.
+    ``{1.0: report}``; ``guess`` is the first scale tried after 0 and 1. The motion is scaled about ``center``
+    (default home): ``center + s * (poses - center)``.
+    """
+    kw = dict(check_kwargs or {})
+    kw.pop("advise", None)
+    P = np.asarray(poses, dtype=float)
+    C = np.zeros(6) if center is None else np.asarray(center, dtype=float).reshape(6)
+    reports: dict = {float(k): v for k, v in (known or {}).items()}
+    n_checks = [0]
+
+    def check(s: float) -> SafetyReport:
+        if s not in reports:
+            n_checks[0] += 1
+            reports[s] = check_trajectory(hexapod, t, C + s * (P - C), advise=False, **kw)
+        return reports[s]
+
+    def done(scale, capped=False, reason=""):
+        return ScaleSearch(float(scale), capped, n_checks[0], reason)
+
+    first = check(min(1.0, max_scale))
+    if not first.passed:
+        fixed = sorted({r.name for r in first.failed} & UNSCALABLE)
+        if fixed:
+            return done(0.0, reason=f"{', '.join(fixed)} fails at any amplitude")
+    rest = check(0.0)
+    if not rest.passed:
+        return done(0.0, reason="fails even at rest (scale 0)")
+    # bracket: lo passes, hi fails (None while no failing scale is known); g the margins
+    passing = sorted(s for s, r in reports.items() if r.passed)
+    failing = sorted(s for s, r in reports.items() if not r.passed)
+    lo = passing[-1]
+    hi = failing[0] if failing else None
+    prev = passing[-2] if len(passing) > 1 else None  # a second passing point to extrapolate from
+    candidate = float(guess) if guess is not None and guess > 0 and math.isfinite(guess) else None
+    stuck = 0  # consecutive steps that moved the same end of the bracket
+    last_side = None
+    for _ in range(60):
+        if hi is None and lo >= max_scale:
+            return done(max_scale, capped=True)
+        if hi is not None and hi - lo <= tol * hi:
+            return done(lo)
+        if candidate is None:
+            if hi is not None:
+                c = _first_root(reports[lo], reports[hi], lo, hi)
+                if stuck >= 3 or not math.isfinite(c):
+                    c = 0.5 * (lo + hi)  # the interpolation keeps landing on one side: bisect
+                gap = 0.5 * tol * hi
+                c = min(max(c, lo + gap), hi - gap) if hi - lo > 2 * gap else 0.5 * (lo + hi)
+            else:
+                c = _first_root(reports[prev], reports[lo], prev, lo) if prev is not None else math.nan
+                if not math.isfinite(c) or c <= lo:
+                    c = 2.0 * lo if lo > 0 else 1.0
+                # overshoot a little so that the step most likely brackets the root
+                c = min(max(c * (1.0 + 2.0 * tol), lo * (1.0 + tol)), max_scale)
+        else:
+            c = min(candidate, max_scale) if hi is None else min(max(candidate, lo), hi)
+            candidate = None
+            if c == lo or c == hi:
+                continue
+        if check(c).passed:
+            prev, lo = lo, c
+            side = "lo"
+        else:
+            hi = c
+            side = "hi"
+        stuck = stuck + 1 if side == last_side else 0
+        last_side = side
+    return done(lo)
+
+
 def _advice(hexapod, t, P, report, datum_in_platform, payload, wrench, start_pose, table):
-    """The largest amplitude scale (about the start pose) and smallest time stretch that would pass."""
+    """The largest amplitude scale (about the start pose, at most 1) and smallest time stretch that would pass."""
     failed = {r.name for r in report.failed}
     if not failed <= _SCALABLE or "start" in failed:
         return None, None
     start = np.zeros(6) if start_pose is None else _as_poses(start_pose)[0]
+    kw = dict(datum_in_platform=datum_in_platform, payload=payload, external_wrench=wrench, start_pose=start_pose,
+              clearance_table=table)
+    found = search_scale(hexapod, t, P, kw, tol=1e-4, max_scale=1.0, center=start, known={1.0: report})
+    scale = found.scale if found.scale > 0 else None
 
-    def passes(scale=1.0, stretch=1.0):
-        r = check_trajectory(hexapod, t * stretch, start + (P - start) * scale, datum_in_platform=datum_in_platform,
-                             payload=payload, external_wrench=wrench, start_pose=start_pose,
-                             clearance_table=table, advise=False)
+    def slower_passes(stretch):
+        r = check_trajectory(hexapod, t * stretch, P, advise=False, **kw)
         # a slowed-down motion is resampled before it is sent: its sample rate is not the point here
-        return all(res.passed for name, res in r.results.items() if name != "sample_rate" or stretch == 1.0)
+        return all(res.passed for name, res in r.results.items() if name != "sample_rate")
 
-    lo, hi = 0.0, 1.0
-    for _ in range(18):  # bisection to about 4e-6
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if passes(scale=mid) else (lo, mid)
-    scale = lo if lo > 0 else None
     stretch = None
     if failed <= {"speed", "acceleration", "motor_speed", "thrust"} and "thrust" not in failed:
         lo_s, hi_s = 1.0, 64.0
-        if passes(stretch=hi_s):
+        if slower_passes(hi_s):
             for _ in range(16):
                 mid = 0.5 * (lo_s + hi_s)
-                lo_s, hi_s = (lo_s, mid) if passes(stretch=mid) else (mid, hi_s)
+                lo_s, hi_s = (lo_s, mid) if slower_passes(mid) else (mid, hi_s)
             stretch = hi_s
     return scale, stretch
