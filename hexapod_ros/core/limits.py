@@ -18,10 +18,10 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from hexapod_ros.core.dynamics import GRAVITY, Payload, leg_force_matrix, solve_leg_forces
+from hexapod_ros.core.dynamics import GRAVITY, Payload, leg_force_matrix, rigid_body_load, solve_leg_forces
 from hexapod_ros.core.geometry import Hexapod
 from hexapod_ros.core.kinematics import (Datum, KinematicsError, _as_poses, angular_acceleration,
-                                         angular_velocity, rotation_matrix)
+                                         angular_velocity, inverse_kinematics, rotation_matrix, ujoint_angles)
 
 __all__ = ["CONSTRAINTS", "ConstraintResult", "SafetyReport", "TrajectoryError", "check_trajectory",
            "search_scale", "ScaleSearch", "margin_of", "UNSCALABLE",
@@ -156,81 +156,34 @@ def pose_derivatives(times: np.ndarray, poses: np.ndarray, pad: int = 2):
 
 def _block(datum: Datum, P, V, A, loads=(), external_wrench=None, clearance_table=None, precondition=None,
            forces: bool = True):
-    """The per-sample kernel of "Simulate Motions" for a block of N poses (paper, figure 4).
+    """The numpy reference of "Simulate Motions" for a block of N poses (paper, figure 4), built from the
+    kinematics and dynamics functions; the compiled kernels of :mod:`hexapod_ros.core._fast` are tested against it.
 
-    Works on (N, 6) arrays of one quantity per actuator, with elementwise numpy only (no 3-vector inner loops),
-    because that is what makes a 200,000-pose check take a fraction of a second. ``V`` and ``A`` are the poses'
-    first and second time derivatives. Returns ``lengths`` (N, 6); ``ab``, ``cd`` (N, 6, 2) the (alpha, beta)
-    angles of every base and platform U-joint; ``force`` (N, 6) the actuator forces of eq. 8 (positive in
-    tension); ``clearance`` (N, 12) the yoke clearances, AB joints then CD joints (only with a table).
+    ``V`` and ``A`` are the poses' first and second time derivatives. Returns ``lengths`` (N, 6); ``ab``, ``cd``
+    (N, 6, 2) the (alpha, beta) angles of every base and platform U-joint; ``force`` (N, 6) the actuator forces of
+    eq. 8 (positive in tension); ``clearance`` (N, 12) the yoke clearances, AB joints then CD joints (only with a
+    table).
     """
-    n = P.shape[0]
-    Pt = np.ascontiguousarray(P.T)
-    x, y, z, ro, pi, ya = Pt
-    cr, sr, cp, sp, cy, sy = np.cos(ro), np.sin(ro), np.cos(pi), np.sin(pi), np.cos(ya), np.sin(ya)
-    # eq. 5
-    R = np.empty((3, 3, n))
-    R[0, 0] = cy * cp
-    R[0, 1] = cy * sr * sp - sy * cr
-    R[0, 2] = cr * cy * sp + sy * sr
-    R[1, 0] = sy * cp
-    R[1, 1] = sy * sr * sp + cy * cr
-    R[1, 2] = sy * sp * cr - cy * sr
-    R[2, 0] = -sp
-    R[2, 1] = cp * sr
-    R[2, 2] = cr * cp
-    Rc = R[:, :, :, None]  # (3, 3, N, 1) against (6,) joint columns
-    s = datum.s.T  # (3, 6)
-    # r_i = R s_i, the platform joints relative to the datum (datum home axes): (3, N, 6)
-    r = Rc[:, 0] * s[0] + Rc[:, 1] * s[1] + Rc[:, 2] * s[2]
-    # eq. 6: l_i = R s_i + x - b_i
-    leg = r + (Pt[:3, :, None] - datum.b.T[:, None, :])
-    L = np.sqrt(leg[0] * leg[0] + leg[1] * leg[1] + leg[2] * leg[2])
-    u = leg / L  # unit vectors base -> platform, (3, N, 6)
-
-    # U-joint angles (paper, "Joint Kinematics"): the actuator direction's components in each joint's frame.
-    def angles(d, axis, normal):  # d (3, N, 6); axis (3, 6) or (3, N, 6); normal (3,) or (3, N, 6)
-        w = np.cross(normal[:, None], axis, axis=0)
-        cx = d[0] * axis[0] + d[1] * axis[1] + d[2] * axis[2]
-        cw = d[0] * w[0] + d[1] * w[1] + d[2] * w[2]
-        cz = d[0] * normal[0] + d[1] * normal[1] + d[2] * normal[2]
-        return np.stack([np.arctan2(-cw, cz), np.arcsin(np.clip(cx, -1.0, 1.0))], axis=-1)
-
-    ab = angles(u, datum.ab_axis.T, datum.ab_normal)
-    # platform joints turn with the platform: express -l_hat in datum (platform) axes, -R^T l_hat
-    up = -(R[0][:, :, None] * u[0] + R[1][:, :, None] * u[1] + R[2][:, :, None] * u[2])
-    cd = angles(up, datum.cd_axis.T, datum.cd_normal)
-
-    # eqs. 7-8: the load on the platform about the datum, in the datum's home axes
+    L, lhat, R = inverse_kinematics(datum, P, return_vectors=True)
+    ab, cd = ujoint_angles(datum, lhat, R)
     out = dict(lengths=L, ab=ab, cd=cd)
     if clearance_table is not None:
         out["clearance"] = np.concatenate([clearance_table.lookup(ab[..., 0], ab[..., 1]),
                                            clearance_table.lookup(cd[..., 0], cd[..., 1])], axis=1)
     if not forces:
         return out
-    wrench = np.zeros((6, n))
+    # eqs. 7-8: the load on the platform about the datum, in the datum's home axes
+    wrench = np.zeros((P.shape[0], 6))
     if loads:
-        w_, al = angular_velocity(P[:, 3:], V[:, 3:]).T, angular_acceleration(P[:, 3:], V[:, 3:], A[:, 3:]).T
+        w = angular_velocity(P[:, 3:], V[:, 3:])
+        al = angular_acceleration(P[:, 3:], V[:, 3:], A[:, 3:])
         g = datum.M.T @ np.array([0.0, 0.0, -GRAVITY])
         for mass, cg, inertia in loads:
-            rc = R[:, 0] * cg[0] + R[:, 1] * cg[1] + R[:, 2] * cg[2]  # (3, N)
-            wr = np.cross(w_, rc, axis=0)
-            a_cg = A[:, :3].T + np.cross(al, rc, axis=0) + np.cross(w_, wr, axis=0)
-            f = mass * (g[:, None] - a_cg)
-            # inertia terms in body axes: M_b = I alpha_b + omega_b x I omega_b, then back with R
-            wb = np.einsum("jin,jn->in", R, w_)
-            alb = np.einsum("jin,jn->in", R, al)
-            Iw = inertia @ wb
-            mb = inertia @ alb + np.cross(wb, Iw, axis=0)
-            m = np.cross(rc, f, axis=0) - np.einsum("ijn,jn->in", R, mb)
-            wrench[:3] += f
-            wrench[3:] += m
+            wrench += rigid_body_load(mass, cg, inertia, R, w, al, A[:, :3], g)
     if external_wrench is not None:
-        wrench += np.asarray(external_wrench, dtype=float).T
-    T = np.empty((6, 6, n))
-    T[:3] = u.transpose(0, 2, 1)
-    T[3:] = np.cross(r, u, axis=0).transpose(0, 2, 1)
-    out["force"] = solve_leg_forces(T, wrench.T, precondition)
+        wrench += np.asarray(external_wrench, dtype=float)
+    r = np.matmul(R, datum.s.T).transpose(0, 2, 1)  # the platform joints relative to the datum
+    out["force"] = solve_leg_forces(leg_force_matrix(lhat, r), wrench, precondition)
     return out
 
 
