@@ -23,6 +23,7 @@ from hexapod_ros.core.dynamics import Payload
 from hexapod_ros.core.geometry import load_hexapod
 from hexapod_ros.core.kinematics import Datum, forward_kinematics, inverse_kinematics
 from hexapod_ros.core.limits import check_trajectory
+from hexapod_ros.core.motion import minimum_jerk
 
 DATUM = (0.0, 0.0, -0.375, 0.0, 0.0, 0.0)
 PAYLOAD = Payload(16.67, (0.0, 0.0, -0.375), ((0.7, 0, 0), (0, 0.7, 0), (0, 0, 0.1)))
@@ -43,8 +44,7 @@ def trajectory(seconds=200.0, ramp=1.0, rate=1000.0, seed=0):
         sig = (np.sin(2 * np.pi * lines[None, :] * tt[:, None] + ph) / (2 * np.pi * lines) ** 2).sum(1)
         P[:, k] = amp[k] * sig / np.abs(sig).max()
     s = np.ones(t.size)  # smooth ramps: quintic 0 -> 1 (C2)
-    u = np.arange(n_ramp) / n_ramp
-    w = u ** 3 * (10 - 15 * u + 6 * u ** 2)
+    w = minimum_jerk(np.arange(n_ramp) / n_ramp)
     s[:n_ramp] = w
     s[-n_ramp:] = w[::-1]
     return t, P * s[:, None]

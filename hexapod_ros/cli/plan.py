@@ -21,7 +21,7 @@ from hexapod_ros.config import ConfigError
 from hexapod_ros.core.clearance import table_for_hexapod
 from hexapod_ros.core.geometry import DOFS, load_hexapod
 from hexapod_ros.core.limits import TrajectoryError, check_trajectory
-from hexapod_ros.core.motion import plan_sequence
+from hexapod_ros.core.motion import minimum_jerk, plan_sequence
 from hexapod_ros.core.workspace import range_of_motion
 from hexapod_ros.io.setup import check_setup_matches, load_setup
 from hexapod_ros.io.trajectory import PoseSequence, TrajectoryFileError, read_trajectory_file, write_csv
@@ -66,8 +66,7 @@ def sine_trajectory(dof: str, amplitude: float, frequency: float, periods: int, 
     t = np.arange(n + 2 * n_ramp + 1) / rate
     env = np.ones(t.size)
     if n_ramp:
-        u = np.arange(n_ramp) / n_ramp
-        env[:n_ramp] = u ** 3 * (10 - 15 * u + 6 * u ** 2)
+        env[:n_ramp] = minimum_jerk(np.arange(n_ramp) / n_ramp)
         env[-n_ramp:] = env[:n_ramp][::-1]
     P = np.zeros((t.size, 6))
     P[:, DOFS.index(dof)] = amplitude * env * np.sin(2 * np.pi * frequency * (t - n_ramp / rate))

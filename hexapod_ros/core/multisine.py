@@ -27,6 +27,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from hexapod_ros.core.geometry import DOFS
+from hexapod_ros.core.motion import minimum_jerk
 
 __all__ = ["MultisineError", "MultisineSpec", "excited_lines", "relative_amplitudes",
            "multisine", "crest_factor", "schroeder_phases", "random_phases", "experiment_phases",
@@ -422,10 +423,9 @@ def design_multisine(spec: MultisineSpec, optimise: bool = True, progress=None, 
                   time.perf_counter() - t0, optimise)
 
 
-def smoothstep(tau):
-    """The quintic w(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5: 0 to 1 with zero slope and curvature at both ends."""
-    tau = np.clip(np.asarray(tau, dtype=float), 0.0, 1.0)
-    return tau ** 3 * (10.0 - 15.0 * tau + 6.0 * tau ** 2)
+# The ramps' envelope w(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5: 0 to 1 with zero slope and curvature at both ends,
+# the minimum-jerk time law of the point-to-point moves.
+smoothstep = minimum_jerk
 
 
 def experiment_signal(design: Design, experiment: int, with_ramps: bool = True):
