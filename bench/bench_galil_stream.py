@@ -1,19 +1,22 @@
 """Stream 60 s of a multisine-like 6-axis trajectory to the fake Galil through contour mode; print buffer statistics.
 
 The trajectory is planned at 1 kHz (the planner's rate) and decimated by 2 to the 2 ms contour segments (TM 1000 us,
-DT 1: the controller's default servo rate; 1 ms segments would need TM 500). Last line:
-``galil_min_free=<n> underruns=<n> seconds=<wall>``.
+DT 1: the controller's default servo rate; 1 ms segments would need TM 500). Then ``--drops`` times, a stream is
+cut at a random moment by the fake closing the link (a cable glitch): the time from the drop to the ST that arrives on
+a fresh connection, and the segments the controller completed in between. Last line:
+``galil_min_free=<n> underruns=<n> drop_stop_ms_median=<ms> drop_segments_max=<n> seconds=<wall>``.
 """
 from __future__ import annotations
 
 import argparse
+import threading
 import time
 
 import numpy as np
 
 from hexapod_ros.core.geometry import load_hexapod
 from hexapod_ros.hardware.fake_galil import FakeGalil
-from hexapod_ros.hardware.galil import CONTOUR_BUFFER, ContourStreamer, GalilClient, decimate
+from hexapod_ros.hardware.galil import CONTOUR_BUFFER, ContourStreamer, GalilClient, StreamAborted, decimate
 
 
 def multisine_lengths(zero_lengths, seconds: float, rate: float, hexapod, seed: int = 1) -> np.ndarray:
@@ -37,10 +40,30 @@ def multisine_lengths(zero_lengths, seconds: float, rate: float, hexapod, seed: 
     return zero_lengths[None, :] + amp * x
 
 
+def drop_latencies(hexapod, n: int, dt_ms: float, seed: int = 7) -> np.ndarray:
+    """(n, 2): ms from the link drop to ST at the controller, and segments completed in between."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        with FakeGalil(hexapod, log_every=10) as fake:
+            with GalilClient("127.0.0.1", fake.port, hexapod=hexapod) as c:
+                c.servo_on()
+                L = decimate(multisine_lengths(c.scale.zero_lengths, 6.0, 1000.0, hexapod), 1000.0, dt_ms / 1000.0)
+                threading.Timer(1.0 + rng.uniform(0, 2), fake.drop_connection).start()
+                try:
+                    ContourStreamer(c, dt_ms=dt_ms).run(L)
+                    raise RuntimeError("the stream ended before the drop")
+                except StreamAborted:
+                    pass
+                out.append(((fake.stop_times[0] - fake.drop_time) * 1e3, fake.stop_segments[0] - fake.drop_segments))
+    return np.array(out)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--seconds", type=float, default=60.0)
     p.add_argument("--dt-ms", type=float, default=2.0)
+    p.add_argument("--drops", type=int, default=20, help="link drops to time (0: none)")
     a = p.parse_args(argv)
     hexapod = load_hexapod()
     with FakeGalil(hexapod, motion_delay=0.0411, log_every=10) as fake:
@@ -65,7 +88,12 @@ def main(argv=None) -> int:
             print(f"trigger->first segment = {(fake.first_segment_time - fake.output_raised_at[1]) * 1000:.1f} ms; "
                   f"final position error (counts) = {err.astype(int).tolist()}")
             underruns = max(rep.underruns, fake.underruns)
-            print(f"galil_min_free={rep.min_free} underruns={underruns} seconds={wall:.1f}")
+    d = drop_latencies(hexapod, a.drops, a.dt_ms) if a.drops else np.full((1, 2), np.nan)
+    if a.drops:
+        print(f"link drop -> ST over {a.drops} drops: median {np.median(d[:, 0]):.2f} ms, max {d[:, 0].max():.2f} ms; "
+              f"segments completed in between: median {np.median(d[:, 1]):g}, max {d[:, 1].max():g}")
+    print(f"galil_min_free={rep.min_free} underruns={underruns} drop_stop_ms_median={np.median(d[:, 0]):.2f} "
+          f"drop_segments_max={np.nanmax(d[:, 1]):g} seconds={wall:.1f}")
     return 0
 
 

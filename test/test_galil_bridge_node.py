@@ -122,6 +122,31 @@ def test_a_trajectory_beyond_the_limits_published_straight_to_the_bridge_is_refu
     assert rig.bridge.fake.cd_received() == 0
 
 
+def test_a_limit_switch_tripped_at_rest_is_reported_and_blocks_the_next_motion(rig):
+    from diagnostic_msgs.msg import DiagnosticArray
+    diags = []
+    rig.client.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 10)
+    rig.bridge.fake.trip_limit("D", forward=False)  # nothing moving
+
+    def reported():
+        return [st for m in diags for st in m.status if st.name == "galil_bridge"
+                and "reverse limit switch active on actuator D (actuator 4)" in st.message]
+    assert wait_for(lambda: reported(), 10.0)
+    assert reported()[-1].level == b"\x02"  # ERROR
+    res = rig.call(rig.plan, PlanMotion.Request(mode=PlanMotion.Request.TARGET, poses=[0.01, 0, 0, 0, 0, 0],
+                                                duration_s=1.0))
+    assert res.accepted, res.message
+    assert wait_for(lambda: "refused" in rig.events(res.trajectory_id))
+    reason = next(s["message"] for s in rig.status if s["trajectory_id"] == res.trajectory_id)
+    assert "reverse limit switch active on actuator D (actuator 4)" in reason
+    assert rig.bridge.fake.cd_received() == 0
+    rig.bridge.fake.clear_limit("D")  # cleared: motion is accepted again, from where the platform is
+    res = rig.call(rig.plan, PlanMotion.Request(mode=PlanMotion.Request.TARGET, poses=[0.01, 0, 0, 0, 0, 0],
+                                                duration_s=1.0))
+    assert res.accepted, res.message  # the planner freed its slot on the refusal
+    assert wait_for(lambda: "done" in rig.events(res.trajectory_id), 20.0), rig.status
+
+
 def test_stop_service_halts_a_running_motion(rig):
     res = rig.call(rig.plan, PlanMotion.Request(mode=PlanMotion.Request.TARGET, poses=[0.03, 0, 0, 0, 0, 0],
                                                 duration_s=3.0))
@@ -134,6 +159,13 @@ def test_stop_service_halts_a_running_motion(rig):
     moved = rig.bridge.fake.lengths()
     time.sleep(0.3)
     np.testing.assert_allclose(rig.bridge.fake.lengths(), moved, atol=1e-4)  # it stays stopped
+    # the planner took the aborted plan's slot back and plans from where the platform stopped
+    res = rig.call(rig.plan, PlanMotion.Request(mode=PlanMotion.Request.TARGET, poses=[0.0] * 6, duration_s=2.0))
+    assert res.accepted, res.message
+    assert wait_for(lambda: "done" in rig.events(res.trajectory_id), 20.0), rig.status
+    home = inverse_kinematics(Datum.of(rig.bridge.hexapod), np.zeros((1, 6)))[0]
+    time.sleep(0.3)
+    np.testing.assert_allclose(rig.bridge.fake.lengths(), home, atol=2e-5)
 
 
 def test_a_planner_gone_silent_stops_the_motion():

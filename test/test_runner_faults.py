@@ -80,9 +80,11 @@ def test_galil_link_lost_mid_motion_aborts_the_experiment(trajectory, tmp_path):
         out = result["out"]
         assert not out.ok
         assert "aborted" in out.message and ("connection" in out.message.lower() or "lost" in out.message.lower())
-        # ST came within a few segments (2 ms each) of the drop, and nothing ran on after it
-        assert bridge.fake.stop_times and bridge.fake.stop_times[0] - bridge.fake.drop_time < 0.1  # 20-50 ms seen
-        assert bridge.fake.stop_segments[0] - bridge.fake.drop_segments <= 50
+        # ST came within a few segments (2 ms each) of the drop, and nothing ran on after it. With six nodes, the
+        # fake DAQ and the fake controller sharing one interpreter this is 4-5 segments (9 ms); the bridge alone
+        # with its controller (bench/bench_galil_stream.py) stops within one (median 1.1 ms).
+        assert bridge.fake.stop_times and bridge.fake.stop_times[0] - bridge.fake.drop_time < 0.05
+        assert bridge.fake.stop_segments[0] - bridge.fake.drop_segments <= 25
         print(f"ST {1e3 * (bridge.fake.stop_times[0] - bridge.fake.drop_time):.1f} ms and "
               f"{bridge.fake.stop_segments[0] - bridge.fake.drop_segments} segment(s) after the drop")
         still = bridge.fake.lengths()

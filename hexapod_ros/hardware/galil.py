@@ -24,6 +24,7 @@ and is to be measured (the fake models it as ``motion_delay``).
 from __future__ import annotations
 
 import math
+import select
 import socket
 import threading
 import time
@@ -217,6 +218,29 @@ class GalilClient:
                 raise GalilConnectionError(f"Galil closed the connection (waiting for the reply to {cmd!r})",
                                            command=cmd)
             self._buf += chunk
+
+    def watch_link(self, timeout: float) -> None:
+        """Wait up to ``timeout`` s for the controller to close the link, and raise :class:`GalilConnectionError`
+        the moment it does (nothing is expected unasked on this handle; anything that comes is kept for the next
+        reply). Used between polls so that a lost link is seen at once, not at the next poll."""
+        if self._sock is None:
+            raise GalilConnectionError("not connected")
+        try:
+            readable, _, _ = select.select([self._sock], [], [], max(0.0, timeout))
+        except (OSError, ValueError) as exc:
+            self.close()
+            raise GalilConnectionError(f"connection to Galil lost: {exc}") from exc
+        if not readable:
+            return
+        try:
+            chunk = self._sock.recv(65536)
+        except OSError as exc:
+            self.close()
+            raise GalilConnectionError(f"connection to Galil lost: {exc}") from exc
+        if not chunk:
+            self.close()
+            raise GalilConnectionError("Galil closed the connection (between polls)")
+        self._buf += chunk
 
     def _tell_code(self, cmd: str) -> GalilError:
         try:
@@ -582,8 +606,9 @@ class ContourStreamer:
                         c.contour_end()
                         end_sent = True
                 rep.sent = sent
-                if self._stop.wait(poll):
-                    continue
+                wake = time.monotonic() + poll
+                while not self._stop.is_set() and time.monotonic() < wake:  # a lost link is seen at once
+                    c.watch_link(min(0.001, max(0.0, wake - time.monotonic())))
             rep.sent = sent
             rep.end_time = time.monotonic()
             if self.trigger_output is not None:

@@ -8,8 +8,10 @@ again here (:class:`~hexapod_ros.hardware.galil.ContourStreamer`: stroke, speed 
 own hexapod config; nothing outside them is sent, whoever published it), decimated to the contour segment rate,
 pre-loaded, and released at the due time of its sample 0 (its header stamp), which raises the trigger output.
 Publishes ``~/status`` (std_msgs/String JSON per trajectory: ``refused``, ``triggered`` with the ROS time of the
-release, ``done``, ``aborted`` with the reason), ``/hexapod/actuator_feedback`` (SampleBlock of lengths a1..a6 in
-m, polled on a second connection), ``/joint_states`` and ``/diagnostics``. Services ``~/stop`` (ST then AB) and
+release, ``done``, ``aborted`` with the reason and the lengths once at rest, ``final_lengths``),
+``/hexapod/actuator_feedback`` (SampleBlock of lengths a1..a6 in m, polled with the limit switches on a second
+connection, moving or not: a switch active at rest is an ERROR in diagnostics and refuses the next trajectory),
+``/joint_states`` and ``/diagnostics``. Services ``~/stop`` (ST then AB) and
 ``~/home`` (std_srvs/Trigger). With ``fake: true`` it also publishes the fake's true actuator lengths at the servo
 rate on ``/fake/actuator_truth`` (for the fake load cell; never on real hardware).
 """
@@ -34,8 +36,8 @@ from std_srvs.srv import Trigger
 from hexapod_ros.config import ConfigError
 from hexapod_ros.core.geometry import load_hexapod
 from hexapod_ros.hardware.twin_source import TRUTH_TOPIC
-from hexapod_ros.hardware.galil import (ContourStreamer, GalilClient, GalilError, StreamAborted,
-                                        TrajectoryRejected)
+from hexapod_ros.hardware.galil import (ALL, ContourStreamer, GalilClient, GalilError, StreamAborted,
+                                        TrajectoryRejected, axis_name)
 from hexapod_ros.nodes.common import (ParameterError, declare_parameters, diagnostic_status, latched_qos,
                                       make_sample_block, run_node, stream_qos)
 
@@ -58,13 +60,25 @@ PARAMETERS = {
     "planner_timeout_s": (5.0, "stop a running motion when the planner's /diagnostics, once seen, go silent this "
                                "long (0 = never)"),
     "diagnostics_period_s": (1.0, "s"),
+    "thread_switch_interval_s": (0.0005, "Python thread switch interval for this process (sys.setswitchinterval): "
+                                         "how soon the streaming thread sees a lost link or a stop"),
 }
+
+
+def limit_text(forward, reverse) -> str:
+    """'' when no switch is active, else e.g. 'forward limit switch active on actuator C (actuator 3)'."""
+    hits = [f"{'forward' if forward[i] else 'reverse'} limit switch active on actuator {axis_name(i)}"
+            for i in range(len(forward)) if forward[i] or reverse[i]]
+    return "; ".join(hits)
 
 
 class GalilBridgeNode(Node):
     def __init__(self, **kwargs):
         super().__init__("galil_bridge", **kwargs)
         p = self.p = declare_parameters(self, PARAMETERS)
+        # The streaming thread must get the interpreter within a fraction of a 2 ms segment to see a lost link or
+        # a stop request: Python's default 5 ms thread switch interval lets the executor's threads hold it longer.
+        sys.setswitchinterval(min(sys.getswitchinterval(), p["thread_switch_interval_s"]))
         try:
             self.hexapod = load_hexapod(p["hexapod_config"] or None)
         except (ConfigError, OSError) as exc:
@@ -86,7 +100,8 @@ class GalilBridgeNode(Node):
                                         trigger_output=p["trigger_output"] or None,
                                         max_position_error=p["max_position_error_m"])
         self._lock = threading.Lock()
-        self._state = {"busy": False, "last": "idle", "level": "OK", "done": 0, "aborted": 0, "refused": 0}
+        self._state = {"busy": False, "last": "idle", "level": "OK", "done": 0, "aborted": 0, "refused": 0,
+                       "limits": ""}
         self._queue: queue.Queue = queue.Queue()
         self._seen: set = set()
         self._fb_index = 0
@@ -173,6 +188,14 @@ class GalilBridgeNode(Node):
             self._state["busy"] = True
         try:
             try:
+                active = limit_text(*self.client.limit_switches())
+            except (GalilError, OSError) as exc:
+                self._status(tid, "refused", message=f"cannot read the limit switches: {exc}")
+                return
+            if active:
+                self._status(tid, "refused", message=active)
+                return
+            try:
                 self.streamer.plan(seg, self.client.positions_counts())  # refuse before waiting
             except TrajectoryRejected as exc:
                 self._status(tid, "refused", message=str(exc))
@@ -186,10 +209,29 @@ class GalilBridgeNode(Node):
             self._status(tid, "refused", message=str(exc))
         except (StreamAborted, GalilError, OSError) as exc:
             reason, self._stale_reason = self._stale_reason, None
-            self._status(tid, "aborted", message=f"{reason} ({exc})" if reason else str(exc))
+            extra = {}
+            settled = self._settled_lengths()
+            if settled is not None:
+                extra["final_lengths"] = [float(v) for v in settled]
+            self._status(tid, "aborted", message=f"{reason} ({exc})" if reason else str(exc), **extra)
         finally:
             with self._lock:
                 self._state["busy"] = False
+
+    def _settled_lengths(self, timeout: float = 2.0, period: float = 0.02):
+        """The actuator lengths once the axes have come to rest after a stop (two reads 20 ms apart within a
+        count), or None if the controller cannot be read or they still move after ``timeout`` s."""
+        end, last = time.monotonic() + timeout, None
+        while time.monotonic() < end:
+            try:
+                now = self.poller.positions_counts()
+            except (GalilError, OSError):
+                return None
+            if last is not None and np.abs(now - last).max() <= 1:
+                return self.poller.scale.to_metres(now)
+            last = now
+            time.sleep(period)
+        return None
 
     def _on_diagnostics(self, msg: DiagnosticArray):
         if any(st.name == "planner" for st in msg.status):
@@ -226,12 +268,25 @@ class GalilBridgeNode(Node):
 
     # --------------------------------------------------------------------------------------------- feedback
     def _poll(self):
+        """Actuator lengths and the limit switches, at ``feedback_rate_hz``, moving or not: a switch tripped at
+        rest (an actuator pushed by hand, a switch failing) is reported too, and blocks the next trajectory."""
+        c = self.poller
         try:
-            L = self.poller.positions_metres()
+            tp, lf, lr = c.commands([f"TP {ALL}", c._limit_query("F"), c._limit_query("R")])
+            L = c.scale.to_metres(c._six_ints(tp, "TP"))
+            fwd, rev = c._parse_limits(lf, lr)
         except (GalilError, OSError) as exc:
             with self._lock:
                 self._state["level"], self._state["last"] = "ERROR", f"feedback lost: {exc}"
             return
+        active = limit_text(fwd, rev)
+        with self._lock:
+            if active and active != self._state["limits"]:
+                self._state["level"], self._state["last"] = "ERROR", active
+                self.get_logger().error(active)
+            elif not active and self._state["limits"]:
+                self._state["level"], self._state["last"] = "OK", "limit switches clear"
+            self._state["limits"] = active
         now = self.get_clock().now()
         self._fb_pub.publish(make_sample_block(now.to_msg(), "base", self.p["feedback_rate_hz"], ACTUATORS,
                                                ["m"] * 6, self._fb_index, L[None, :]))
@@ -259,7 +314,7 @@ class GalilBridgeNode(Node):
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
         arr.status = [diagnostic_status("galil_bridge", "DMC-4080", st["level"], st["last"],
-                                        {k: st[k] for k in ("busy", "done", "aborted", "refused")})]
+                                        {k: st[k] for k in ("busy", "done", "aborted", "refused", "limits")})]
         self._diag_pub.publish(arr)
 
     def _close_hardware(self):

@@ -19,7 +19,10 @@ An invalid parameter or configuration file is logged and raised from the constru
 Interfaces:
     service ``~/plan`` (hexapod_msgs/srv/PlanMotion): plan a TARGET, SEQUENCE, TRAJECTORY or FILE request from
         the current pose (where the last accepted plan ends; home at start). Refused while an accepted plan is still
-        running (until its last sample is due), except for dry runs. ``dry_run`` checks only: nothing is published
+        running (until its last sample is due), except for dry runs. When the bridge reports the running plan
+        ``refused`` or ``aborted`` on ``/galil_bridge/status``, the slot is freed, its remaining setpoints are
+        dropped, and the current pose becomes the plan's start (refused) or the forward kinematics of the lengths
+        the bridge read at rest after the stop (aborted; else of the last ``/hexapod/actuator_feedback``). ``dry_run`` checks only: nothing is published
         but the report and the current pose does not move.
     subscription ``~/trajectory`` (hexapod_msgs/msg/SampleBlock): a whole sampled trajectory in one message,
         channels ``x y z roll pitch yaw`` (any order), units ``m m m rad rad rad``, frame_id ``base`` or empty,
@@ -74,6 +77,7 @@ from std_msgs.msg import String
 from hexapod_ros.config import ConfigError
 from hexapod_ros.core.clearance import table_for_hexapod
 from hexapod_ros.core.geometry import load_hexapod
+from hexapod_ros.core.kinematics import KinematicsError, forward_kinematics
 from hexapod_ros.io.setup import check_setup_matches, load_setup
 from hexapod_ros.nodes.common import (POSE_CHANNELS, POSE_UNITS, ParameterError, SampleBlockError,
                                       as_float64_array, declare_parameters, diagnostic_status, latched_qos,
@@ -84,6 +88,8 @@ __all__ = ["PlannerNode", "main", "ACTUATOR_TRAJECTORY_TOPIC", "SETPOINT_TOPIC"]
 
 ACTUATOR_TRAJECTORY_TOPIC = "/hexapod/actuator_trajectory"
 SETPOINT_TOPIC = "/hexapod/setpoint"
+BRIDGE_STATUS_TOPIC = "/galil_bridge/status"
+FEEDBACK_TOPIC = "/hexapod/actuator_feedback"
 ACTUATORS = ("a1", "a2", "a3", "a4", "a5", "a6")
 MODE_NAMES = {TARGET: "TARGET", SEQUENCE: "SEQUENCE", TRAJECTORY: "TRAJECTORY", FILE: "FILE"}
 
@@ -119,6 +125,8 @@ class PlannerNode(Node):
         self._warn = False
         self._last_message = "no request yet"
         self._last_id = ""
+        self._start_pose: dict = {}  # trajectory_id -> the pose its plan started from
+        self._feedback = None  # the bridge's last actuator lengths (6,)
 
         requests = MutuallyExclusiveCallbackGroup()  # planning, one request at a time
         timers = MutuallyExclusiveCallbackGroup()  # pacing and diagnostics go on while a request is planned
@@ -130,6 +138,12 @@ class PlannerNode(Node):
         self._trajectory_sub = self.create_subscription(SampleBlock, "~/trajectory", self._on_trajectory,
                                                         stream_qos(10), callback_group=requests)
         self.create_timer(self.diagnostics_period_s, self._publish_diagnostics, callback_group=timers)
+        # the bridge's outcome: a refused or aborted plan frees the slot and puts the current pose where the
+        # platform is (the plan's start when it never moved, else the forward kinematics of the feedback)
+        self.create_subscription(String, BRIDGE_STATUS_TOPIC, self._on_bridge_status, stream_qos(100),
+                                 callback_group=requests)
+        self.create_subscription(SampleBlock, FEEDBACK_TOPIC, self._on_feedback, stream_qos(10),
+                                 callback_group=timers)
         if self.pace_setpoints:
             period = max(0.001, min(0.01, 0.25 * self.block_size / self.planner.sample_rate))
             self.create_timer(period, self._publish_due_blocks, callback_group=timers)
@@ -291,6 +305,7 @@ class PlannerNode(Node):
             first = self._next_index
             self._next_index += n
             self._last_id = plan.trajectory_id
+            self._start_pose = {plan.trajectory_id: np.asarray(plan.poses[0], dtype=float).copy()}
             self._busy_until_ns = t0_ns + int(round(float(plan.times[-1]) * 1e9))
         blocks = []
         for k in range(0, n, self.block_size):
@@ -305,6 +320,43 @@ class PlannerNode(Node):
             for _, msg in blocks:
                 self._setpoint_pub.publish(msg)
         return first
+
+    def _on_feedback(self, msg: SampleBlock):
+        n = len(msg.data) // 6
+        if n and list(msg.channels) == list(ACTUATORS):
+            self._feedback = np.asarray(msg.data[(n - 1) * 6:n * 6], dtype=float)
+
+    def _on_bridge_status(self, msg: String):
+        try:
+            doc = json.loads(msg.data)
+        except ValueError:
+            return
+        tid, event = doc.get("trajectory_id"), doc.get("event")
+        if event not in ("refused", "aborted") or tid not in self._start_pose:
+            return
+        start = self._start_pose.pop(tid)
+        pose, how = start, "its start pose (nothing moved)"
+        if event == "aborted":
+            final = doc.get("final_lengths")
+            lengths = np.asarray(final, dtype=float) if final is not None and len(final) == 6 else self._feedback
+            if lengths is None:
+                how = "its start pose (no actuator feedback seen: the next plan is checked against it by the bridge)"
+            else:
+                try:
+                    pose = forward_kinematics(self.planner.datum, lengths[None], initial=start[None])[0]
+                    how = ("the lengths at rest after the stop" if final is not None else "the actuator feedback") + \
+                        " (forward kinematics)"
+                except KinematicsError as exc:
+                    how = f"its start pose (the feedback has no pose: {exc})"
+        with self._lock:
+            cancelled = tid == self._last_id
+            if cancelled:
+                self._busy_until_ns = 0
+                self._pending.clear()  # the rest of its setpoints will not be executed
+            self.planner.current_pose = np.asarray(pose, dtype=float).copy()
+            self._warn = True
+            self._last_message = f"the bridge {event} {tid}: current pose from {how}"
+        self.get_logger().warn(self._last_message)
 
     def _publish_due_blocks(self):
         now_ns = self.get_clock().now().nanoseconds
