@@ -11,11 +11,16 @@ One model, used by the simulated campaigns (``hexapod-sysid simulate``), the fak
    part of a multisine experiment this is applied exactly, line by line, in the frequency domain; elsewhere (the
    ramps, or any signal with ``hydro_method="impulse"``) through Cummins' radiation impulse response,
    ``f_h(t) = -A_inf x''(t) - int_0^t K(s) x'(t - s) ds`` with ``K(t) = (2/pi) int_0^inf B(w) cos(w t) dw``.
-   A fully submerged body also carries its buoyancy ``rho V g`` at the centre of buoyancy, which turns with it.
+   A fully submerged body also carries its buoyancy ``rho V g`` at the centre of buoyancy, which turns with it,
+   and, optionally, a quadratic (viscous form) drag ``f = -c |v| v`` per translational DOF of the datum.
 4. **Load cell**: the wrench the cell exerts on the payload (``W = -load - f_h - buoyancy``), moved to the cell's
    origin and axes, tared at home at rest, read through per-channel ``loadcell_gain`` and the fx/fy sensitivity
-   coupling to the axial load ``measured = true (1 + k Fz)`` (CONTRACT.md, ``loadcell_load_coupling``), plus white
-   noise and an optional exponential zero drift after the trigger (a transient in the data).
+   coupling to the axial load ``measured = true (1 + k Fz)`` (CONTRACT.md, ``loadcell_load_coupling``), with its
+   axes possibly turned by small angles ``loadcell_misalignment_rad`` from the configured ones, plus white noise
+   and an optional exponential zero drift after the trigger (a transient in the data).
+
+:func:`simulate_wrench` plays any command; :func:`simulate_period` gives the steady state of an exactly periodic
+one (the multisine's periods) from its spectrum, the same model evaluated in a few milliseconds for the diagnosis.
 
 Everything is numpy on arrays; frames and signs follow CONTRACT.md.
 """
@@ -31,8 +36,8 @@ from hexapod_ros.core.dynamics import Payload, rigid_body_load
 from hexapod_ros.core.kinematics import angular_acceleration, angular_velocity, rotation_matrix
 from hexapod_ros.core.loadcell import cg_about_datum, gravity_in_datum_home, wrench_transform_matrix
 
-__all__ = ["TwinModel", "Periodic", "simulate_wrench", "radiation_kernel", "hydro_force_periodic",
-           "hydro_force_impulse", "servo_response"]
+__all__ = ["TwinModel", "Periodic", "PeriodicCommand", "simulate_wrench", "simulate_period", "radiation_kernel",
+           "hydro_force_periodic", "hydro_force_impulse", "servo_response", "servo_transfer"]
 
 
 @dataclass(frozen=True)
@@ -63,6 +68,8 @@ class TwinModel:
     loadcell_gain: np.ndarray = field(default_factory=lambda: np.ones(6))
     loadcell_coupling: tuple = (0.0, 0.0)  # k for fx, fy, in 1/N
     datum_offset_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    quadratic_drag: np.ndarray = field(default_factory=lambda: np.zeros(3))  # c in f = -c |v| v, N s^2/m^2, x y z
+    loadcell_misalignment_rad: np.ndarray = field(default_factory=lambda: np.zeros(3))  # roll pitch yaw of the cell
     noise_std: np.ndarray = field(default_factory=lambda: np.zeros(6))
     drift: np.ndarray = field(default_factory=lambda: np.zeros(6))  # amplitude at the trigger, N and N m
     drift_time_constant_s: float = 30.0
@@ -75,6 +82,7 @@ class TwinModel:
             if not np.isfinite(v) or v < 0:
                 raise ValueError(f"{name}: expected a finite value >= 0, got {v!r}")
         for name, n in (("loadcell_gain", 6), ("datum_offset_m", 3), ("noise_std", 6), ("drift", 6),
+                        ("quadratic_drag", 3), ("loadcell_misalignment_rad", 3),
                         ("datum_in_platform", 6), ("load_cell_in_platform", 6),
                         ("buoyancy_centre_in_platform", 3)):
             a = np.asarray(getattr(self, name), dtype=float)
@@ -127,6 +135,73 @@ def servo_response(x: np.ndarray, fs: float, time_constant_s: float) -> np.ndarr
         return x
     b, a = signal.bilinear([1.0], [time_constant_s, 1.0], fs=fs)
     return signal.lfilter(b, a, x, axis=0)
+
+
+def servo_transfer(omega, delay_s: float, time_constant_s: float) -> np.ndarray:
+    """The servo's frequency response ``exp(-i w tau) / (1 + i w T)`` at ``omega`` (rad/s)."""
+    w = np.asarray(omega, dtype=float)
+    return np.exp(-1j * w * delay_s) / (1.0 + 1j * w * time_constant_s)
+
+
+class PeriodicCommand:
+    """One period of an exactly periodic datum command, kept as its spectrum for :func:`simulate_period`.
+
+    ``x_period`` (N, 6) at ``fs``; only the bins where the command has power are kept (a multisine's lines), so
+    that evaluating the steady state costs O(n_out x lines). The radiation coefficients at those bins are cached
+    per hydrodynamic model."""
+
+    def __init__(self, x_period: np.ndarray, fs: float):
+        x = np.asarray(x_period, dtype=float)
+        N = x.shape[0]
+        X = np.fft.rfft(x, axis=0) / N
+        mag = np.abs(X).max(axis=1)
+        keep = np.flatnonzero(mag > 1e-12 * max(mag.max(), 1e-300))
+        self.N, self.fs = N, float(fs)
+        self.period_s = N / float(fs)
+        self.mean = X[0].real.copy()
+        self.bins = keep[keep > 0]
+        self.omega = 2 * np.pi * self.bins / self.period_s
+        # one-sided amplitudes: x(t) = mean + 2 Re sum_k X_k exp(i w_k t)
+        self.X = X[self.bins] * np.where(2 * self.bins == N, 0.5, 1.0)[:, None]
+        self._hydro: dict = {}
+
+    def hydro_matrix(self, hydro) -> np.ndarray:
+        """(K, 6, 6) w^2 A(w) - i w B(w) at the kept bins: F_k = H_k X_k is the radiation wrench."""
+        key = id(hydro)
+        if key not in self._hydro:
+            A, B = hydro.at(self.omega / (2 * np.pi))
+            w = self.omega
+            self._hydro[key] = (hydro, w[:, None, None] ** 2 * A - 1j * w[:, None, None] * B)
+        return self._hydro[key][1]
+
+    def max_bin(self) -> int:
+        return int(self.bins.max()) if self.bins.size else 0
+
+
+def simulate_period(model: TwinModel, command: PeriodicCommand, t: np.ndarray) -> np.ndarray:
+    """The steady-state tared wrench (n, 6) at times ``t`` (s from the start of a period, any values: the response
+    is periodic) of the exactly periodic command ``command``: the same model as :func:`simulate_wrench` (servo
+    delay and lag exact per line, radiation exact per line, rigid body, buoyancy, drag and the load cell's reading
+    in the time domain), without the noise and the drift."""
+    m = model
+    c = command
+    t = np.asarray(t, dtype=float)
+    Hs = servo_transfer(c.omega, m.delay_s, m.servo_time_constant_s)[:, None]
+    Xs = c.X * Hs
+    iw = 1j * c.omega[:, None]
+    E = np.exp(1j * np.outer(t, c.omega))
+    p = 2.0 * (E @ Xs).real + c.mean[None, :]
+    pd = 2.0 * (E @ (iw * Xs)).real
+    pdd = 2.0 * (E @ (iw * iw * Xs)).real
+    if m.hydro is not None and c.bins.size:
+        Fk = np.einsum("kij,kj->ki", c.hydro_matrix(m.hydro), Xs)
+        f_h = 2.0 * (E @ Fk).real
+    else:
+        f_h = np.zeros_like(p)
+    W = _cell_wrench(m, p, pd, pdd, f_h)
+    z = np.zeros((1, 6))
+    rest = _cell_wrench(m, z, z, z, z)
+    return _read(m, W) - _read(m, rest)[0]
 
 
 def hydro_force_periodic(hydro, x_period: np.ndarray, fs: float) -> np.ndarray:
@@ -257,6 +332,10 @@ def _cell_wrench(m: TwinModel, p, pd, pdd, f_h) -> np.ndarray:
     omega = angular_velocity(p[:, 3:], pd[:, 3:])
     alpha = angular_acceleration(p[:, 3:], pd[:, 3:], pdd[:, 3:])
     load = rigid_body_load(m.payload.mass, r_cg, m.payload.inertia_at_cg, R, omega, alpha, pdd[:, :3], g_home)
+    if np.any(m.quadratic_drag):
+        v = pd[:, :3]
+        f_h = f_h.copy()
+        f_h[:, :3] -= m.quadratic_drag[None, :] * np.abs(v) * v
     W = -load - f_h  # on the payload, about the datum, home axes
     if m.buoyancy_volume > 0:
         rb = np.einsum("nij,j->ni", R, RD.T @ (m.buoyancy_centre_in_platform - d[:3]))
@@ -266,7 +345,10 @@ def _cell_wrench(m: TwinModel, p, pd, pdd, f_h) -> np.ndarray:
     # into the datum's current axes, then to the cell's origin and axes
     F = np.einsum("nji,nj->ni", R, W[:, :3])
     Tq = np.einsum("nji,nj->ni", R, W[:, 3:])
-    X = wrench_transform_matrix(d, m.load_cell_in_platform)
+    cell = m.load_cell_in_platform
+    if np.any(m.loadcell_misalignment_rad):
+        cell = cell + np.concatenate([np.zeros(3), m.loadcell_misalignment_rad])
+    X = wrench_transform_matrix(d, cell)
     return np.concatenate([F, Tq], axis=1) @ X.T
 
 
