@@ -115,8 +115,28 @@ class _Spectra:
     periods: int
 
 
-def _prepare(ex: ExperimentData, setup, warnings: list) -> dict:
-    """Alignment, checks and the delay-independent spectra of one experiment."""
+@dataclass
+class Alignment:
+    """Where the excitation of one experiment sits in its two streams (from :func:`align_experiment`)."""
+
+    fs: float  # setpoint rate (the design's)
+    N: int  # setpoint samples per period
+    P: int  # periods played
+    lines: np.ndarray
+    dofs: tuple
+    nr: int  # ramp-in samples
+    Nw: int  # wrench samples per period
+    i0: int  # setpoint index of sample 0 of period 0
+    j0: int  # wrench index at or just after it
+    p0: int  # first period used
+    Pu: int  # periods used (the longest run without lost samples)
+    delta: float  # s from the excitation's start to wrench sample j0
+    t_exc: float  # s, the excitation's start relative to the TRIGGER
+
+
+def align_experiment(ex: ExperimentData, warnings: list) -> Alignment:
+    """Check one experiment against its design and find its excitation in both streams (ramps excluded, periods
+    with lost samples left out); raises :class:`IdentificationError` naming the experiment and the reason."""
     eid = ex.experiment_id
     d = ex.design
     fs = float(_design_value(d, "sample_rate", eid))
@@ -178,6 +198,15 @@ def _prepare(ex: ExperimentData, setup, warnings: list) -> dict:
     if Pu < 2:
         raise IdentificationError(f"experiment {eid}: only {Pu} whole period(s) without lost samples: the robust LPM "
                                   "needs at least 2 periods to estimate the noise (none is possible with one)")
+    return Alignment(fs, N, P, lines, dofs, nr, Nw, i0, j0, p0, Pu, delta, t_exc)
+
+
+def _prepare(ex: ExperimentData, setup, warnings: list, servo_time_constant_s: float = 0.0) -> dict:
+    """Alignment, checks and the delay-independent spectra of one experiment."""
+    al = align_experiment(ex, warnings)
+    eid, d = ex.experiment_id, ex.design
+    fs, N, lines, dofs, Nw, i0, j0, p0, Pu = al.fs, al.N, al.lines, al.dofs, al.Nw, al.i0, al.j0, al.p0, al.Pu
+    delta, t_exc = al.delta, al.t_exc
     cols = [DOFS.index(x) for x in dofs]
     sp_rec = ex.sp[i0 + p0 * N:i0 + (p0 + Pu) * N]
     # the design must be what was played: power at the excited lines only, nothing on the other DOFs
@@ -194,6 +223,8 @@ def _prepare(ex: ExperimentData, setup, warnings: list) -> dict:
         raise IdentificationError(f"experiment {eid}: DOFs {moving} move but the design excites only {list(dofs)}")
     w_lines = 2 * np.pi * lines * fs / N
     U = -(w_lines ** 2)[:, None] * X[lines * Pu]
+    if servo_time_constant_s > 0:  # a known servo lag: the platform's acceleration, not the command's
+        U = U / (1.0 + 1j * w_lines * servo_time_constant_s)[:, None]
     # the wrench in motion_datum; only the bins up to a few harmonics above the band are kept (the LPM's
     # neighbourhoods), with the wrench clock's offset from the excitation's start removed as a phase
     rec_w = slice(j0 + p0 * Nw, j0 + (p0 + Pu) * Nw)
@@ -235,13 +266,14 @@ def _spectra_at(ex: ExperimentData, setup, prep: dict, delay_s: float, degree) -
 
 
 def identify(experiments: list, setup, *, delay: str | float = "auto", degree: int | None = 2,
-             progress=None) -> Identification:
+             servo_time_constant_s: float = 0.0, progress=None) -> Identification:
     """Identify the experiments of a campaign (see the module docstring).
 
     ``delay``: ``"auto"`` estimates the pure delay from the phase of the diagonal (then a second pass removes the
     weight at the delayed pose and refines it), a number (s) removes that known delay (e.g. found on a dry run),
     ``"none"`` removes none. ``degree``: of the local polynomials (None: no transient suppression, the plain
-    average over periods). ``progress(done, total)`` after each experiment.
+    average over periods). ``servo_time_constant_s``: a known first-order servo lag (from a diagnosis' model),
+    taken out of the motion. ``progress(done, total)`` after each experiment.
     """
     if not experiments:
         raise IdentificationError("no complete experiment to identify")
@@ -251,7 +283,7 @@ def identify(experiments: list, setup, *, delay: str | float = "auto", degree: i
     warnings: list = []
     preps = []
     for n, ex in enumerate(experiments):
-        preps.append(_prepare(ex, setup, warnings))
+        preps.append(_prepare(ex, setup, warnings, servo_time_constant_s))
         if progress is not None:
             progress(n + 1, len(experiments))
     if not any(p["rotates"] for p in preps):
@@ -417,10 +449,12 @@ def experiment_data(record) -> ExperimentData:
                           record.wrench.sample_rate, t_w, w, msp if msp.any() else None, mw if mw.any() else None)
 
 
-def identify_bag(path, *, setup=None, progress=None, **options):
-    """Read a contract bag and identify it: returns ``(Identification, setup, recording warnings)``.
+def identify_bag(path, *, setup=None, progress=None, model_effects=None, **options):
+    """Read a contract bag and identify it: returns ``(Identification, setup)``.
 
-    ``setup`` (a parsed :class:`hexapod_ros.io.setup.Setup`) overrides the bag's ``/hexapod/setup``."""
+    ``setup`` (a parsed :class:`hexapod_ros.io.setup.Setup`) overrides the bag's ``/hexapod/setup``.
+    ``model_effects`` (a model file's ``effects``, :func:`hexapod_ros.diagnosis.load_model_file`) corrects the
+    data first (:func:`hexapod_ros.diagnosis.corrected_inputs`); its delay replaces ``delay``."""
     from hexapod_ros.io.bags import read_bag, segment_experiments
     from hexapod_ros.io.setup import parse_setup
     rec = read_bag(path)
@@ -433,6 +467,12 @@ def identify_bag(path, *, setup=None, progress=None, **options):
     if not records:
         raise IdentificationError(f"{path}: no finished experiment (START, TRIGGER, END) in the bag"
                                   + (f": {'; '.join(warnings)}" if warnings else ""))
-    ident = identify([experiment_data(r) for r in records], setup, progress=progress, **options)
+    experiments = [experiment_data(r) for r in records]
+    if model_effects:
+        from hexapod_ros.diagnosis import corrected_inputs
+        experiments, setup, extra = corrected_inputs(experiments, setup, model_effects)
+        options.update(extra)
+        warnings.append(f"corrected by the model's effects {sorted(model_effects)} before estimating")
+    ident = identify(experiments, setup, progress=progress, **options)
     ident.warnings[:0] = warnings
     return ident, setup

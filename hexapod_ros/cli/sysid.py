@@ -4,13 +4,19 @@
                            [--degree R] [--no-plots] [--no-prediction] [--quiet]
     hexapod-sysid simulate DESIGN.json --setup SETUP.yaml --out BAG [--noise-force N] [--noise-torque NM]
                            [--delay S] [--servo-lag S] [--wrench-rate HZ] [--wrench-phase S] [--drift N]
-                           [--hydro-method periodic|impulse] [--seed N] [--quiet]
+                           [--model MODEL.yaml] [--hydro-method periodic|impulse] [--seed N] [--quiet]
+    hexapod-sysid diagnose BAG --out DIR [--setup SETUP.yaml] [--effects NAME,...] [--min-gain G]
+                           [--no-identify] [--no-plots] [--quiet]
 
 ``identify`` writes ``DIR/identification.json`` (CONTRACT.md), ``DIR/identification.npz`` (everything: H, its noise
 and total standard deviations, G, the matrices, the per-realization estimates, the prediction) and the plots
 ``total_mass.png``, ``damping.png``, ``frf.png``. A wet set-up with a ``geometry`` but no ``hydrodynamics`` gets a
 capytaine prediction (said on stderr). ``simulate`` plays every experiment of a design on the twin and records the
-bag (BAG is a new directory).
+bag (BAG is a new directory). ``diagnose`` compares the bag with the twin's simulation of its commands, fits the
+catalogue of effects and writes ``DIR/diagnosis.json`` (CONTRACT.md), ``DIR/model.yaml`` (the accepted effects, for
+``identify --model`` and ``simulate --model``), ``DIR/report.md``, ``residual_spectra.png`` and
+``line_ratios.png``; unless ``--no-identify``, it also identifies the bag before and after the model's corrections
+and gives their mass and damping errors against the set-up's prediction (the truth for a simulated bag).
 
 Exit status: 0 done, 2 bad input (the message names the file, experiment or key at fault).
 """
@@ -79,20 +85,27 @@ def _delay_option(args):
 
 
 def run_identify(bag, out, *, setup_file=None, delay="auto", degree=2, plots=True, prediction=True,
-                 quiet=True, progress=None):
+                 quiet=True, progress=None, model_file=None):
     """Identify ``bag`` and write ``out``/identification.json, .npz and the plots; returns ``(ident, doc, pred)``.
     Shared by the command line and the sysid node."""
     from hexapod_ros.identification import identification_json, identify_bag
     from hexapod_ros.io.setup import load_setup
     setup = load_setup(setup_file) if setup_file else None
-    ident, setup = identify_bag(bag, setup=setup, delay=delay, degree=degree, progress=progress)
-    if setup.fluid is not None and delay == "auto":
+    effects = None
+    if model_file:
+        from hexapod_ros.diagnosis import load_model_file
+        effects = load_model_file(model_file)
+    ident, setup = identify_bag(bag, setup=setup, delay=delay, degree=degree, progress=progress,
+                                model_effects=effects)
+    if setup.fluid is not None and delay == "auto" and not (effects and "time_delay" in effects):
         ident.warnings.append("wet body with delay auto: the phase of the radiation damping cannot be told from a "
                               "delay; for the damping pass the dry run's delay (--delay-from its identification.json)")
     pred = _prediction(setup, ident.solid_mass, quiet) if prediction else None
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     extra = {"bag": str(bag)}
+    if model_file:
+        extra["model"] = str(model_file)
     if pred is not None:
         extra["prediction_source"] = pred[3]
     doc = identification_json(ident, extra)
@@ -119,7 +132,7 @@ def cmd_identify(args) -> int:
     try:
         ident, _, pred = run_identify(args.bag, args.out, setup_file=args.setup, delay=delay, degree=args.degree,
                                       plots=not args.no_plots, prediction=not args.no_prediction,
-                                      quiet=args.quiet, progress=step)
+                                      quiet=args.quiet, progress=step, model_file=args.model)
     finally:
         close()
     for w in ident.warnings:
@@ -163,6 +176,10 @@ def cmd_simulate(args) -> int:
         setup, hydro=hd, noise_std=np.array([args.noise_force] * 3 + [args.noise_torque] * 3),
         delay_s=args.delay, servo_time_constant_s=args.servo_lag, hydro_method=args.hydro_method,
         drift=np.array([args.drift] * 3 + [args.drift * 0.1] * 3))
+    if args.model:
+        from hexapod_ros.core.diagnosis import effects_to_model
+        from hexapod_ros.diagnosis import load_model_file
+        model = effects_to_model(model, load_model_file(args.model))
     step, close = _bar(design.n_experiments, "simulate", args.quiet)
     try:
         bag = simulate_campaign(design, setup.text, model, args.out, wrench_rate=args.wrench_rate,
@@ -170,6 +187,148 @@ def cmd_simulate(args) -> int:
     finally:
         close()
     print(f"wrote {bag} ({design.n_experiments} experiments)")
+    return 0
+
+
+def _errors_against(ident, ref) -> dict:
+    """Mass and damping errors of an identification's excited diagonal against a reference (f, M, C)."""
+    from hexapod_ros.core.geometry import DOFS
+    f = ident.frequencies_hz
+    out = {}
+    for d in ident.excited_dofs:
+        j = DOFS.index(d)
+        m, c = ident.total_mass[:, j, j], ident.damping[:, j, j]
+        m_ref = np.interp(f, ref[0], ref[1][:, j, j])
+        c_ref = np.interp(f, ref[0], ref[2][:, j, j])
+        out[d] = {"total_mass_mean": float(m.mean()), "reference_mean": float(m_ref.mean()),
+                  "total_mass_rmse": float(np.sqrt(np.mean((m - m_ref) ** 2))),
+                  "total_mass_rel_rmse": float(np.sqrt(np.mean(((m - m_ref) / m_ref) ** 2))),
+                  "damping_rmse": float(np.sqrt(np.mean((c - c_ref) ** 2))),
+                  "damping_mean": float(c.mean()), "damping_reference_mean": float(c_ref.mean())}
+    return out
+
+
+def run_diagnose(bag, out, *, setup_file=None, effects=None, min_gain=0.01, identify=True, plots=True,
+                 progress=None):
+    """Diagnose ``bag`` and write ``out``/diagnosis.json, model.yaml, report.md and the plots; returns the doc."""
+    from hexapod_ros.core import diagnosis as core
+    from hexapod_ros.diagnosis import corrected_inputs, diagnose_bag, diagnosis_json, write_model_file
+    from hexapod_ros.io.setup import load_setup
+    setup = load_setup(setup_file) if setup_file else None
+    candidates = [e.strip() for e in effects.split(",") if e.strip()] if effects else None
+    diag, data, setup, warnings, experiments = diagnose_bag(bag, setup=setup, candidates=candidates,
+                                                            min_gain=min_gain, progress=progress)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    extra = {"bag": str(bag), "warnings": warnings,
+             "analysis": {"baseline": core.analyse(diag.base, data), "extended": core.analyse(diag.model, data)}}
+    write_model_file(out / "model.yaml", diag.effects(), source=str(bag))
+    if identify:
+        from hexapod_ros.identification import identify as identify_fn
+        if progress is not None:
+            progress("identifying before and after the corrections")
+        before = identify_fn(experiments, setup)
+        ex2, setup2, opts = corrected_inputs(experiments, setup, diag.effects())
+        after = identify_fn(ex2, setup2, **opts)
+        pred = _prediction(setup, before.solid_mass, True)
+        if pred is None:  # dry: the solid body, no damping
+            f = before.frequencies_hz
+            ref = (f, np.repeat(before.solid_mass[None], f.size, axis=0), np.zeros((f.size, 6, 6)), "solid mass")
+        else:
+            ref = pred
+        extra["identification"] = {
+            "reference": ref[3] if isinstance(ref[3], str) else str(ref[3]),
+            "before": {"delay_s": before.delay_s, "errors": _errors_against(before, ref)},
+            "after": {"delay_s": after.delay_s, "errors": _errors_against(after, ref)}}
+    doc = diagnosis_json(diag, extra)
+    (out / "diagnosis.json").write_text(json.dumps(doc, indent=1, allow_nan=False) + "\n")
+    if plots:
+        from hexapod_ros.io.diagnosis_plots import plot_line_ratios, plot_residual_spectra
+        plot_residual_spectra(out / "residual_spectra.png", diag.base, diag.model, data, f"({Path(bag).name})")
+        plot_line_ratios(out / "line_ratios.png", diag.base, diag.model, data, f"({Path(bag).name})")
+    (out / "report.md").write_text(_report(doc, diag, plots))
+    return doc, diag
+
+
+def _report(doc: dict, diag, plots: bool) -> str:
+    lines = [f"# Diagnosis of {doc.get('bag', '')}", "",
+             f"Baseline simulation: residual {doc['baseline']['residual_rel']:.4f} "
+             "(||measured - simulated|| / ||measured||, every sample of every experiment, ramps excluded).", ""]
+    if not diag.findings:
+        lines += ["**No finding**: no effect of the catalogue lowers the residual beyond what the noise explains.", ""]
+    else:
+        lines += ["| # | effect | parameters (+- 1 sigma) | residual before | after | gain |", "|---|---|---|---|---|---|"]
+        for k, f in enumerate(diag.findings, 1):
+            lines.append(f"| {k} | `{f.effect}` | {_params_text(f.parameters, f.uncertainty)} | "
+                         f"{f.residual_rel_before:.4f} | {f.residual_rel_after:.4f} | {f.gain:.3f} |")
+        lines.append("")
+        for k, f in enumerate(diag.findings, 1):
+            lines.append(f"{k}. **{f.effect}**: {f.evidence}.")
+        lines.append("")
+    lines.append(f"Extended model: residual {doc['extended']['residual_rel']:.4f}.")
+    lines.append("")
+    if doc.get("not_accepted"):
+        lines.append("Tried and not accepted (last round): " + ", ".join(
+            f"`{r['effect']}` (chi2 drop {r['delta_chi2']:.1f}, needed {r['threshold']:.1f})"
+            for r in doc["not_accepted"]) + ".")
+        lines.append("")
+    ident = doc.get("identification")
+    if ident:
+        lines += [f"Identification against the reference ({ident['reference']}; for a bag simulated from this "
+                  "set-up, the truth):", "", "| DOF | total mass before | after | reference | rel. RMSE before | "
+                  "after | damping RMSE before | after |", "|---|---|---|---|---|---|---|---|"]
+        for d, b in ident["before"]["errors"].items():
+            a = ident["after"]["errors"][d]
+            lines.append(f"| {d} | {b['total_mass_mean']:.4g} | {a['total_mass_mean']:.4g} | {b['reference_mean']:.4g} "
+                         f"| {100 * b['total_mass_rel_rmse']:.2f} % | {100 * a['total_mass_rel_rmse']:.2f} % | "
+                         f"{b['damping_rmse']:.4g} | {a['damping_rmse']:.4g} |")
+        lines.append("")
+        lines.append(f"Delay removed: before {1e3 * ident['before']['delay_s']:.2f} ms (estimated), after "
+                     f"{1e3 * ident['after']['delay_s']:.2f} ms.")
+        lines.append("")
+    if plots:
+        lines += ["![residual spectra](residual_spectra.png)", "", "![line ratios](line_ratios.png)", ""]
+    return "\n".join(lines)
+
+
+def _params_text(params: dict, unc: dict) -> str:
+    def one(v, s):
+        if v is None:
+            return "n/a"
+        return f"{v:.4g}" + (f" +- {s:.2g}" if s is not None else "")
+    parts = []
+    for k, v in params.items():
+        u = unc.get(k)
+        if isinstance(v, dict):
+            parts.append(", ".join(f"{k}.{kk} {one(vv, (u or {}).get(kk))}" for kk, vv in v.items()))
+        elif isinstance(v, list):
+            parts.append(f"{k} [" + ", ".join(one(vv, (u or [None] * len(v))[i]) for i, vv in enumerate(v)) + "]")
+        else:
+            parts.append(f"{k} {one(v, u)}")
+    return "; ".join(parts)
+
+
+def cmd_diagnose(args) -> int:
+    from hexapod_ros.diagnosis import summary_lines
+
+    def progress(msg):
+        if not args.quiet:
+            print(f"hexapod-sysid diagnose: {msg}", file=sys.stderr, flush=True)
+    doc, diag = run_diagnose(args.bag, args.out, setup_file=args.setup, effects=args.effects,
+                             min_gain=args.min_gain, identify=not args.no_identify, plots=not args.no_plots,
+                             progress=progress)
+    for w in doc.get("warnings", []):
+        print(f"hexapod-sysid: warning: {w}", file=sys.stderr)
+    if not args.quiet:
+        print("\n".join(summary_lines(diag)))
+        ident = doc.get("identification")
+        if ident:
+            for d, b in ident["before"]["errors"].items():
+                a = ident["after"]["errors"][d]
+                print(f"  {d:>5s}: total mass {b['total_mass_mean']:.4g} -> {a['total_mass_mean']:.4g} "
+                      f"(reference {b['reference_mean']:.4g}), relative RMSE {100 * b['total_mass_rel_rmse']:.2f} % -> "
+                      f"{100 * a['total_mass_rel_rmse']:.2f} %")
+    print(f"wrote {Path(args.out) / 'diagnosis.json'} and {Path(args.out) / 'model.yaml'}")
     return 0
 
 
@@ -185,6 +344,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--degree", type=int, default=2, help="degree of the local polynomials (default 2)")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--no-prediction", action="store_true", help="no panel-code prediction in the plots")
+    p.add_argument("--model", help="model file (diagnose's model.yaml): correct its delay, servo lag, load-cell "
+                                   "effects and centre of gravity before estimating")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_identify)
     s = sub.add_parser("simulate", help="play a design on the twin and record the bag")
@@ -199,9 +360,22 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--wrench-phase", type=float, default=0.0, help="s, offset of the wrench clock (< one sample)")
     s.add_argument("--drift", type=float, default=0.0, help="N, load-cell zero drift after the trigger (a transient)")
     s.add_argument("--hydro-method", choices=("periodic", "impulse"), default="periodic")
+    s.add_argument("--model", help="model file: its effects are added to the twin (after the options above)")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_simulate)
+
+    g = sub.add_parser("diagnose", help="what the simulation gets wrong: diagnosis.json, model.yaml, report")
+    g.add_argument("bag")
+    g.add_argument("--out", required=True)
+    g.add_argument("--setup", help="set-up YAML overriding the bag's /hexapod/setup")
+    g.add_argument("--effects", help="comma-separated effects to try (default: the whole catalogue)")
+    g.add_argument("--min-gain", type=float, default=0.01,
+                   help="smallest share of the misfit beyond noise an effect must remove (default 0.01)")
+    g.add_argument("--no-identify", action="store_true", help="skip the identifications before and after")
+    g.add_argument("--no-plots", action="store_true")
+    g.add_argument("--quiet", action="store_true")
+    g.set_defaults(func=cmd_diagnose)
     return ap
 
 
