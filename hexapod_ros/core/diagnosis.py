@@ -324,7 +324,7 @@ def _fit(base: TwinModel, data: list, fixed: list, free: list, max_nfev: int = 6
     x0, lo, hi, sc = _pack(free)
     if x0.size == 0:
         return free, chi2(_model_of(base, fixed + free), data), np.zeros(0)
-    x0 = np.clip(x0, lo + 1e-12 * sc, hi - 1e-12 * sc)
+    x0 = np.clip(x0, lo + 0.05 * sc, hi - 0.05 * sc)  # off the bounds: the trust region would crawl along them
 
     def res(x):
         return chi2_terms(_model_of(base, fixed + _unpack(free, x)), data)
@@ -359,7 +359,7 @@ def _start(effect: Effect, base: TwinModel, data: list, fixed: list) -> np.ndarr
     th = np.array(effect.null, dtype=float)
     current = effect.from_model(_model_of(base, fixed))
     if effect.name in ("time_delay", "servo_lag"):
-        grid = np.concatenate([[current[0]], np.arange(0.0, 0.3001, 0.02)])
+        grid = np.concatenate([[current[0]], [0.0, 0.002, 0.005, 0.01], np.arange(0.02, 0.3001, 0.02)])
         vals = [chi2(effect.apply(_model_of(base, fixed), [g]), data) for g in grid]
         th[0] = grid[int(np.argmin(vals))]
     elif effect.name == "loadcell_gain":
