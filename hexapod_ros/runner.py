@@ -166,6 +166,10 @@ class CampaignRunner(Node):
             return out
         out.trigger_ns = int(s["due_ns"])  # the contract: TRIGGER when the first setpoint sample is due
         self._event(out.trigger_ns, eid, ExperimentEvent.TRIGGER)
+        late_ms = (int(s.get("stamp_ns", out.trigger_ns)) - out.trigger_ns) * 1e-6
+        # a late release is a delay of this experiment's motion behind its recorded command (the contract leaves
+        # it in the data, for the identification and the diagnosis): say it
+        progress(f"{eid}: trigger raised {late_ms:.1f} ms after sample 0 was due")
         s = self._wait_status(tid, ("done", "aborted"), res.duration_s + 30.0)
         out.end_ns = max(now(), out.trigger_ns + int(res.duration_s * 1e9))
         if s is None or s["event"] != "done":

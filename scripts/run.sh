@@ -6,6 +6,8 @@
 # 41.1 ms delay hidden in it, recorded as contract bags, identified: dry (the mass, 16.67 kg) and wet (mass plus
 # capytaine's added mass). Last, the same dry campaign through the live node graph on fake hardware, the nodes in
 # separate processes on loopback DDS (about 8 minutes: the two 202 s experiments run in real time), identified.
+# Part E: the paper's debugging episode (a hidden delay and a damaged gauge) diagnosed and corrected, and the live
+# campaign's bag diagnosed.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
@@ -54,8 +56,31 @@ hexapod-sysid identify "$OUT/siso_wet.bag" --out "$OUT/siso_wet_id" --delay-from
 echo "   truth: 16.67 kg plus the added mass capytaine predicts (the twin's hydrodynamics); plots in $OUT/siso_*_id/"
 
 echo
+echo "== The paper's episode (Part E): a wet surge-and-heave load test recorded with a 41.1 ms delay and a damaged"
+echo "   gauge whose fx/fy sensitivity follows the axial load (fx reads 87 % under the buoyant cylinder's -55 N);"
+echo "   the diagnosis is told neither, names both, and the corrected identification lands on capytaine's added mass"
+hexapod-multisine design config/multisine_load_test.yaml --out "$OUT/load_test" --setup config/setup_wet_cylinder.yaml --quiet >/dev/null
+cat > "$OUT/episode_hidden.yaml" <<'YAML'
+# the truth hidden in the simulated episode (only hexapod-sysid simulate reads it)
+kind: hexapod_ros model extension
+effects:
+  time_delay: {delay_s: 0.0411}
+  loadcell_load_coupling: {coefficients: {fx: 0.00235, fy: 0.00235}}
+YAML
+rm -rf "$OUT/episode.bag" "$OUT/episode_diag" "$OUT/episode_id"
+hexapod-sysid simulate "$OUT/load_test/design.json" --setup config/setup_wet_cylinder.yaml --out "$OUT/episode.bag" --model "$OUT/episode_hidden.yaml" --seed 3 --quiet
+hexapod-sysid diagnose "$OUT/episode.bag" --out "$OUT/episode_diag" --quiet
+hexapod-sysid identify "$OUT/episode.bag" --out "$OUT/episode_id" --model "$OUT/episode_diag/model.yaml" --quiet
+echo "   report: $OUT/episode_diag/report.md (residual spectra and line ratios as PNG beside it)"
+
+echo
 echo "== The dry SISO campaign through the live graph on fake hardware (7 minutes in real time): planner, Galil bridge"
 echo "   on a fake DMC-4080 (41.1 ms from trigger to motion), DAQ on a fake NI 9239 fed by the twin, load cell, recorder"
 rm -rf "$OUT/siso_live.bag" "$OUT/siso_live_id"
 hexapod-run "$OUT/siso_surge/design.json" --bag "$OUT/siso_live.bag" --fake --identify "$OUT/siso_live_id"
 echo "   truth: 16.67 kg; the delay is the fake controller's 41.1 ms plus its servo's lag"
+
+echo
+echo "== What the simulation gets wrong about the live campaign (Part E): the fake controller's delay and servo"
+rm -rf "$OUT/siso_live_diag"
+hexapod-sysid diagnose "$OUT/siso_live.bag" --out "$OUT/siso_live_diag" --quiet

@@ -319,15 +319,14 @@ def cmd_diagnose(args) -> int:
                              progress=progress)
     for w in doc.get("warnings", []):
         print(f"hexapod-sysid: warning: {w}", file=sys.stderr)
-    if not args.quiet:
-        print("\n".join(summary_lines(diag)))
-        ident = doc.get("identification")
-        if ident:
-            for d, b in ident["before"]["errors"].items():
-                a = ident["after"]["errors"][d]
-                print(f"  {d:>5s}: total mass {b['total_mass_mean']:.4g} -> {a['total_mass_mean']:.4g} "
-                      f"(reference {b['reference_mean']:.4g}), relative RMSE {100 * b['total_mass_rel_rmse']:.2f} % -> "
-                      f"{100 * a['total_mass_rel_rmse']:.2f} %")
+    print("\n".join(summary_lines(diag)))  # --quiet silences the progress, not the result
+    ident = doc.get("identification")
+    if ident:
+        for d, b in ident["before"]["errors"].items():
+            a = ident["after"]["errors"][d]
+            print(f"  {d:>5s}: total mass {b['total_mass_mean']:.4g} -> {a['total_mass_mean']:.4g} "
+                  f"(reference {b['reference_mean']:.4g}), relative RMSE {100 * b['total_mass_rel_rmse']:.2f} % -> "
+                  f"{100 * a['total_mass_rel_rmse']:.2f} %")
     print(f"wrote {Path(args.out) / 'diagnosis.json'} and {Path(args.out) / 'model.yaml'}")
     return 0
 
@@ -374,7 +373,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="smallest share of the misfit beyond noise an effect must remove (default 0.01)")
     g.add_argument("--no-identify", action="store_true", help="skip the identifications before and after")
     g.add_argument("--no-plots", action="store_true")
-    g.add_argument("--quiet", action="store_true")
+    g.add_argument("--quiet", action="store_true", help="no progress (the result is still printed)")
     g.set_defaults(func=cmd_diagnose)
     return ap
 

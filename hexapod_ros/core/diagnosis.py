@@ -104,7 +104,7 @@ def period_data(experiment_id: str, command: PeriodicCommand, periods_w: np.ndar
                       tuple(dofs), np.asarray(lines, dtype=int), spec)
 
 
-def fit_points(command: PeriodicCommand, Nw: int, harmonics: int = 8) -> int:
+def fit_points(command: PeriodicCommand, Nw: int, harmonics: int = 4) -> int:
     """Points per period of the fit grid: every bin up to ``harmonics`` times the highest line (even, <= Nw)."""
     k = max(64, harmonics * command.max_bin() + 8)
     n = 2 * k

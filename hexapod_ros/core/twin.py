@@ -164,6 +164,17 @@ class PeriodicCommand:
         # one-sided amplitudes: x(t) = mean + 2 Re sum_k X_k exp(i w_k t)
         self.X = X[self.bins] * np.where(2 * self.bins == N, 0.5, 1.0)[:, None]
         self._hydro: dict = {}
+        self._basis: dict = {}
+
+    def basis(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(cos, sin) of w_k t, (n, K), cached for the last few time grids (the fit evaluates one grid often)."""
+        key = (t.size, float(t[0]) if t.size else 0.0, float(t[-1]) if t.size else 0.0)
+        if key not in self._basis:
+            if len(self._basis) >= 4:
+                self._basis.pop(next(iter(self._basis)))
+            ph = np.outer(t, self.omega)
+            self._basis[key] = (np.cos(ph), np.sin(ph))
+        return self._basis[key]
 
     def hydro_matrix(self, hydro) -> np.ndarray:
         """(K, 6, 6) w^2 A(w) - i w B(w) at the kept bins: F_k = H_k X_k is the radiation wrench."""
@@ -189,13 +200,15 @@ def simulate_period(model: TwinModel, command: PeriodicCommand, t: np.ndarray) -
     Hs = servo_transfer(c.omega, m.delay_s, m.servo_time_constant_s)[:, None]
     Xs = c.X * Hs
     iw = 1j * c.omega[:, None]
-    E = np.exp(1j * np.outer(t, c.omega))
-    p = 2.0 * (E @ Xs).real + c.mean[None, :]
-    pd = 2.0 * (E @ (iw * Xs)).real
-    pdd = 2.0 * (E @ (iw * iw * Xs)).real
+    C, S = c.basis(t)
+
+    def synth(Z):  # 2 Re sum_k Z_k exp(i w_k t)
+        return 2.0 * (C @ Z.real - S @ Z.imag)
+    p = synth(Xs) + c.mean[None, :]
+    pd = synth(iw * Xs)
+    pdd = synth(iw * iw * Xs)
     if m.hydro is not None and c.bins.size:
-        Fk = np.einsum("kij,kj->ki", c.hydro_matrix(m.hydro), Xs)
-        f_h = 2.0 * (E @ Fk).real
+        f_h = synth(np.einsum("kij,kj->ki", c.hydro_matrix(m.hydro), Xs))
     else:
         f_h = np.zeros_like(p)
     W = _cell_wrench(m, p, pd, pdd, f_h)
