@@ -617,17 +617,28 @@ def evidence(name: str, term: _Term, base: TwinModel, model: TwinModel, data: li
     if name == "loadcell_gain":
         dev = [(c, th[c]) for c in range(6) if term.mask[c]]
         c, g = max(dev, key=lambda cg: abs(cg[1] - 1.0))
-        return (f"{CHANNELS[c]} reads {g:.4f} +- {sd[c]:.4f} of the simulated at every line and the same at every "
-                f"axial load (phase {math.degrees(np.angle(complex(1.0))):.1f} deg); the other channels are within "
-                f"{max(abs(th[k] - 1) for k in range(6) if term.mask[k] and k != c) * 100 if sum(term.mask) > 1 else 0:.2f} % of 1")
+        others = [abs(th[k] - 1) for k in range(6) if term.mask[k] and k != c]
+        ratio = slopes[c][2]
+        unread = [CHANNELS[k] for k in range(6) if not term.mask[k]]
+        return (f"{CHANNELS[c]} reads {g:.4f} +- {sd[c]:.4f} of the simulated value (measured/simulated "
+                f"{ratio:.4f} at its lines, flat with frequency and with no phase slope)"
+                + (f", the other channels within {100 * max(others):.2f} % of 1" if others else "")
+                + (f"; {', '.join(unread)} carry too little signal to be read" if unread else "")
+                + ("; the axial load did not vary enough to tell a load-dependent sensitivity from this gain"
+                   if _axial_spread(base, data) < 0.05 * abs(untared_rest_reading(base)[2]) else ""))
     if name == "loadcell_load_coupling":
         fz0 = untared_rest_reading(base)[2]
-        kx, ky = th
         spread = _axial_spread(base, data)
-        return (f"the fx/fy sensitivity follows the axial load: k_fx = {kx:.3g} +- {sd[0]:.2g} 1/N, "
-                f"k_fy = {ky:.3g} +- {sd[1]:.2g} 1/N, i.e. {100 * kx * fz0:+.1f} % / {100 * ky * fz0:+.1f} % at the "
-                f"static {fz0:.1f} N, with Fz swinging +-{spread:.1f} N during the runs (a constant gain does not fit "
-                "as well)")
+        parts = []
+        for k, ch in enumerate(("fx", "fy")):
+            if term.mask[k]:
+                parts.append(f"k_{ch} = {th[k]:.3g} +- {sd[k]:.2g} 1/N ({100 * th[k] * fz0:+.1f} % at the static "
+                             f"{fz0:.1f} N)")
+            else:
+                parts.append(f"{ch} carries too little signal to be read")
+        return (f"the {'/'.join(ch for k, ch in enumerate(('fx', 'fy')) if term.mask[k])} sensitivity follows the "
+                f"axial load: {'; '.join(parts)}; Fz swung by +-{spread:.1f} N during the runs and a constant gain "
+                "fits worse")
     if name == "datum_offset":
         return (f"the moments carry m a x r of a centre of gravity {np.round(th * 1e3, 1).tolist()} mm from the "
                 f"configured one (+- {np.round(np.nan_to_num(sd) * 1e3, 2).tolist()} mm): the torque residual "
