@@ -78,7 +78,9 @@ class GalilBridgeNode(Node):
         p = self.p = declare_parameters(self, PARAMETERS)
         # The streaming thread must get the interpreter within a fraction of a 2 ms segment to see a lost link or
         # a stop request: Python's default 5 ms thread switch interval lets the executor's threads hold it longer.
-        sys.setswitchinterval(min(sys.getswitchinterval(), p["thread_switch_interval_s"]))
+        # It is the interpreter's setting: restored when the node is destroyed (other nodes may share the process).
+        self._switch_interval = sys.getswitchinterval()
+        sys.setswitchinterval(min(self._switch_interval, p["thread_switch_interval_s"]))
         try:
             self.hexapod = load_hexapod(p["hexapod_config"] or None)
         except (ConfigError, OSError) as exc:
@@ -332,6 +334,8 @@ class GalilBridgeNode(Node):
         if hasattr(self, "streamer"):
             self.streamer.stop()
         self._close_hardware()
+        if hasattr(self, "_switch_interval"):
+            sys.setswitchinterval(self._switch_interval)
         return super().destroy_node()
 
 
