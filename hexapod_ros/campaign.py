@@ -62,10 +62,10 @@ def simulate_campaign(design: Design, setup_text: str, model: TwinModel, out, *,
             j1 = int(np.floor(((window_end_ns - CLOCK_ORIGIN_NS) * 1e-9 - wrench_phase_s) * fw))
             j = np.arange(w_index, j1)
             t_rel = (wrench_phase_s + j / fw) - (trigger_ns - CLOCK_ORIGIN_NS) * 1e-9
-            wrench = simulate_wrench(model, fs, poses, t_rel,
+            eid = f"exp{e:02d}"
+            wrench = simulate_wrench(model.for_experiment(eid), fs, poses, t_rel,
                                      periodic=Periodic(s.ramp_samples, s.period_samples, s.periods),
                                      rng=rng, kernel=kernel)
-            eid = f"exp{e:02d}"
             w.write_event(t_clock + int(0.5 * lead_s * _NS), eid, bags.START, json.dumps(_design_json(design, e)))
             w.write_event(trigger_ns, eid, bags.TRIGGER)
             sp_index = w.write_blocks(bags.SETPOINT_TOPIC, trigger_ns, fs, bags.SETPOINT_CHANNELS,

@@ -12,7 +12,8 @@ Model files (YAML, written by ``diagnose`` as ``DIR/model.yaml``, read by ``iden
 
 ``identify --model`` corrects the wrench for the load-cell effects (gain, load coupling, misalignment: the reading
 is inverted sample by sample and re-tared), removes the model's delay (instead of estimating one), takes the servo
-lag out of the motion (the acceleration at each line divided by ``1 + i w T``) and moves the payload's centre of
+lag out of the motion (the acceleration at each line divided by ``1 + i w T``), removes each experiment's own extra
+delay (``trigger_jitter``) from it before the experiments are combined, and moves the payload's centre of
 gravity by the datum offset (for the weight removal and the solid mass). Drag stays in the matrices (it is the
 body's physics, which the matrices linearise).
 """
@@ -190,6 +191,8 @@ def corrected_inputs(experiments: list, setup, effects: dict) -> tuple[list, obj
         options["delay"] = float(effects["time_delay"]["delay_s"])
     if "servo_lag" in effects:
         options["servo_time_constant_s"] = float(effects["servo_lag"]["time_constant_s"])
+    if "trigger_jitter" in effects:
+        options["experiment_delays"] = {str(k): float(v) for k, v in effects["trigger_jitter"]["extra_delay_s"].items()}
     return out, new_setup, options
 
 

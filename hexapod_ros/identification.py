@@ -201,7 +201,8 @@ def align_experiment(ex: ExperimentData, warnings: list) -> Alignment:
     return Alignment(fs, N, P, lines, dofs, nr, Nw, i0, j0, p0, Pu, delta, t_exc)
 
 
-def _prepare(ex: ExperimentData, setup, warnings: list, servo_time_constant_s: float = 0.0) -> dict:
+def _prepare(ex: ExperimentData, setup, warnings: list, servo_time_constant_s: float = 0.0,
+             extra_delay_s: float = 0.0) -> dict:
     """Alignment, checks and the delay-independent spectra of one experiment."""
     al = align_experiment(ex, warnings)
     eid, d = ex.experiment_id, ex.design
@@ -230,12 +231,12 @@ def _prepare(ex: ExperimentData, setup, warnings: list, servo_time_constant_s: f
     rec_w = slice(j0 + p0 * Nw, j0 + (p0 + Pu) * Nw)
     n_keep = min(Pu * Nw // 2 + 1, (int(lines.max()) + 8) * Pu + 64)
     X_d = wrench_transform_matrix(setup.load_cell_in_platform, setup.motion_datum_in_platform)
-    t_shift = delta + (ex.t_w[rec_w][0] - ex.t_w[j0]) - (ex.t_sp[i0 + p0 * N] - t_exc)
+    t_shift = delta + (ex.t_w[rec_w][0] - ex.t_w[j0]) - (ex.t_sp[i0 + p0 * N] - t_exc) - extra_delay_s
     phase = np.exp(-1j * 2 * np.pi * np.arange(n_keep) * ex.w_rate / (Pu * Nw) * t_shift)[:, None]
     Y = np.fft.rfft(ex.w[rec_w] @ X_d.T, axis=0)[:n_keep] * (phase / (Pu * Nw))
     prep = {"U": U, "Y": Y, "phase": phase, "rec_w": rec_w, "lines": lines, "w_lines": w_lines, "Pu": Pu,
             "dofs": dofs, "rotates": bool(np.any(sp_rec[:, 3:])), "n": Pu * Nw, "n_keep": n_keep,
-            "realization": int(_design_value(d, "realization", eid))}
+            "realization": int(_design_value(d, "realization", eid)), "extra_delay": float(extra_delay_s)}
     return prep
 
 
@@ -245,7 +246,7 @@ def _weight_spectrum(ex: ExperimentData, setup, prep: dict, delay_s: float) -> n
     pl = setup.payload
     r_cg = cg_about_datum(pl.cg_in_platform, setup.motion_datum_in_platform)
     g_home = gravity_in_datum_home(setup.motion_datum_in_platform, setup.gravity)
-    tq = ex.t_w[prep["rec_w"]] - delay_s
+    tq = ex.t_w[prep["rec_w"]] - delay_s - prep.get("extra_delay", 0.0)
     ang = np.stack([np.interp(tq, ex.t_sp, ex.sp[:, 3 + a]) for a in range(3)], axis=1)
     change = gravity_in_body(ang, g_home) - g_home[None, :]
     f = pl.mass * change
@@ -266,14 +267,17 @@ def _spectra_at(ex: ExperimentData, setup, prep: dict, delay_s: float, degree) -
 
 
 def identify(experiments: list, setup, *, delay: str | float = "auto", degree: int | None = 2,
-             servo_time_constant_s: float = 0.0, progress=None) -> Identification:
+             servo_time_constant_s: float = 0.0, experiment_delays: dict | None = None,
+             progress=None) -> Identification:
     """Identify the experiments of a campaign (see the module docstring).
 
     ``delay``: ``"auto"`` estimates the pure delay from the phase of the diagonal (then a second pass removes the
     weight at the delayed pose and refines it), a number (s) removes that known delay (e.g. found on a dry run),
     ``"none"`` removes none. ``degree``: of the local polynomials (None: no transient suppression, the plain
     average over periods). ``servo_time_constant_s``: a known first-order servo lag (from a diagnosis' model),
-    taken out of the motion. ``progress(done, total)`` after each experiment.
+    taken out of the motion. ``experiment_delays``: {experiment_id: s} extra delays of single experiments (a
+    diagnosis' ``trigger_jitter``), removed from each before they are combined. ``progress(done, total)`` after
+    each experiment.
     """
     if not experiments:
         raise IdentificationError("no complete experiment to identify")
@@ -283,7 +287,8 @@ def identify(experiments: list, setup, *, delay: str | float = "auto", degree: i
     warnings: list = []
     preps = []
     for n, ex in enumerate(experiments):
-        preps.append(_prepare(ex, setup, warnings, servo_time_constant_s))
+        preps.append(_prepare(ex, setup, warnings, servo_time_constant_s,
+                              float((experiment_delays or {}).get(ex.experiment_id, 0.0))))
         if progress is not None:
             progress(n + 1, len(experiments))
     if not any(p["rotates"] for p in preps):

@@ -22,7 +22,7 @@ from hexapod_ros.io.setup import load_setup
 
 NOISE = np.array([0.5, 0.5, 0.5, 0.05, 0.05, 0.05])  # N, N m per sample [chosen, as in test_sysid]
 DOFS = ("x", "y", "z", "roll", "pitch", "yaw")
-NAMES = list(core.PREFERENCE)
+NAMES = [n for n in core.PREFERENCE if n != "trigger_jitter"]  # the jitter needs a delay: tested apart
 
 
 @pytest.fixture(scope="module")
@@ -49,8 +49,8 @@ def experiments_of(design, model, seed=0):
     for e in range(design.n_experiments):
         _, poses, _ = experiment_signal(design, e)
         t = np.arange(poses.shape[0]) / s.sample_rate
-        w = simulate_wrench(model, s.sample_rate, poses, t + 0.0007, Periodic(s.ramp_samples, s.period_samples,
-                                                                             s.periods), rng)
+        w = simulate_wrench(model.for_experiment(f"e{e}"), s.sample_rate, poses, t + 0.0007,
+                            Periodic(s.ramp_samples, s.period_samples, s.periods), rng)
         out.append(ExperimentData(f"e{e}", dj[e]["design_json"], s.sample_rate, t, poses, s.sample_rate, t + 0.0007, w))
     return out
 
@@ -162,6 +162,19 @@ def test_the_papers_pair_delay_and_coupling(mimo, dry):
     assert [f.effect for f in diag.findings] == ["time_delay", "loadcell_load_coupling"]
     check("time_delay", hidden, diag.findings[0])
     check("loadcell_load_coupling", hidden, diag.findings[1])
+
+
+def test_a_late_trigger_in_one_experiment_is_named(mimo, dry):
+    """The live graph's trigger can be raised late under load: one experiment's motion lags more than the others'."""
+    rng = np.random.default_rng(300)
+    late = f"e{rng.integers(1, mimo.n_experiments)}"
+    hidden = {"delay_s": rng.uniform(0.02, 0.06), "experiment_delays_s": {late: rng.uniform(0.01, 0.04)}}
+    diag = diagnose_of(mimo, dry, hidden, seed=9)
+    assert [f.effect for f in diag.findings] == ["time_delay", "trigger_jitter"], diag.findings
+    assert abs(diag.findings[0].parameters["delay_s"] - hidden["delay_s"]) < 0.002
+    extra = diag.findings[1].parameters["extra_delay_s"]
+    for eid, v in extra.items():
+        assert abs(v - hidden["experiment_delays_s"].get(eid, 0.0)) < 0.002, (eid, extra, hidden)
 
 
 @pytest.mark.parametrize("seed", [0, 1])

@@ -17,7 +17,8 @@ axial load (paper, "Debugging Measures"). This module does that search on the da
 3. **Selection**, greedy and forward: every remaining candidate is fitted on top of the accepted ones; the one
    with the lowest Bayesian information criterion ``chi^2 + q ln n`` (q parameters, n residuals) is accepted if
    its drop of chi^2 passes ``q ln n`` and removes at least ``min_gain`` of the misfit beyond the noise
-   (``chi^2 - n``); then all accepted parameters are refitted jointly. Look-alikes: a delay and a first-order lag
+   (``chi^2 - n``) and the contract's residual by at least ``min_residual_gain`` (0.1 %: on nearly noise-free
+   data a physically immaterial effect can be significant); then all accepted parameters are refitted jointly. Look-alikes: a delay and a first-order lag
    both bend the phase, but the lag also lowers the magnitude, so their chi^2 differ; a load-dependent
    sensitivity is named over a constant gain only when its load-dependent part is significant by itself
    (``2 ln n`` better than gains on fx and fy), i.e. when the axial load varied enough to tell them apart.
@@ -38,7 +39,7 @@ from scipy import optimize
 
 from hexapod_ros.core.twin import PeriodicCommand, TwinModel, simulate_period, untared_rest_reading
 
-__all__ = ["PeriodData", "period_data", "Effect", "CATALOGUE", "PREFERENCE", "Finding", "Diagnosis", "diagnose",
+__all__ = ["simulate_data", "PeriodData", "period_data", "Effect", "CATALOGUE", "PREFERENCE", "Finding", "Diagnosis", "diagnose",
            "residual_rel", "analyse", "effects_to_model", "model_effects_dict", "CHANNELS"]
 
 CHANNELS = ("fx", "fy", "fz", "tx", "ty", "tz")
@@ -141,6 +142,9 @@ class Effect:
             return model.with_effects(servo_time_constant_s=max(0.0, float(th[0])))
         if self.name == "loadcell_load_coupling":
             return model.with_effects(loadcell_coupling=(float(th[0]), float(th[1])))
+        if self.name == "trigger_jitter":
+            return model.with_effects(experiment_delays_s=tuple(
+                (eid, max(-model.delay_s, float(v))) for eid, v in zip(self.labels, th)))
         return model.with_effects(**{self.field_name: th})
 
     def from_model(self, model: TwinModel) -> np.ndarray:
@@ -150,6 +154,9 @@ class Effect:
             return np.array([model.servo_time_constant_s])
         if self.name == "loadcell_load_coupling":
             return np.array(model.loadcell_coupling, dtype=float)
+        if self.name == "trigger_jitter":
+            extra = dict(model.experiment_delays_s)
+            return np.array([extra.get(eid, 0.0) for eid in self.labels])
         return np.asarray(getattr(model, self.field_name), dtype=float).copy()
 
     def parameters_json(self, theta, std, mask) -> tuple[dict, dict]:
@@ -170,6 +177,9 @@ class Effect:
             return {"coefficients": th}, {"coefficients": sd}
         if self.name == "loadcell_misalignment":
             return {"angles_rad": [v if v is not None else 0.0 for v in th]}, {"angles_rad": sd}
+        if self.name == "trigger_jitter":
+            return ({"extra_delay_s": {eid: (v if v is not None else 0.0) for eid, v in zip(self.labels, th)}},
+                    {"extra_delay_s": dict(zip(self.labels, sd))})
         raise KeyError(self.name)
 
     def theta_from_json(self, params: dict) -> np.ndarray:
@@ -190,6 +200,8 @@ class Effect:
                 raw = list(params["offset_m"])
             elif self.name == "quadratic_drag":
                 raw = list(params["coefficients"])
+            elif self.name == "trigger_jitter":
+                raw = [params["extra_delay_s"][eid] for eid in self.labels]
             else:
                 raw = list(params["angles_rad"])
         except (KeyError, TypeError, AttributeError) as exc:
@@ -221,15 +233,30 @@ CATALOGUE = {e.name: e for e in (
            "a viscous form drag f = -c |v| v on the translational DOFs of the datum"),
     Effect("loadcell_misalignment", ("roll", "pitch", "yaw"), (0.0,) * 3, (0.01,) * 3, (-0.3,) * 3, (0.3,) * 3,
            "loadcell_misalignment_rad", "the load cell's axes are turned by small angles from the configured ones"),
+    Effect("trigger_jitter", (), (), (), (), (), "experiment_delays_s",
+           "each experiment's motion starts its own extra time after the common delay (a trigger raised late)"),
 )}
+
+
+def jitter_effect(experiment_ids) -> Effect:
+    """``trigger_jitter`` for these experiments: one extra delay each, relative to ``time_delay`` (s)."""
+    n = len(experiment_ids)
+    return Effect("trigger_jitter", tuple(str(e) for e in experiment_ids), (0.0,) * n, (0.005,) * n, (-0.5,) * n,
+                  (0.5,) * n, "experiment_delays_s", CATALOGUE["trigger_jitter"].what)
 # ties (fits within the information criterion of each other) go to the earlier, simpler explanation
 PREFERENCE = ("time_delay", "loadcell_gain", "datum_offset", "servo_lag", "loadcell_load_coupling",
-              "quadratic_drag", "loadcell_misalignment")
+              "quadratic_drag", "loadcell_misalignment", "trigger_jitter")
 
 
 # ------------------------------------------------------------------------------------------------ evaluation
+def simulate_data(model: TwinModel, d: "PeriodData", t=None) -> np.ndarray:
+    """The model's steady state for experiment ``d`` (with its own extra delay, if the model has one) at times
+    ``t`` (default: its wrench samples)."""
+    return simulate_period(model.for_experiment(d.experiment_id), d.command, d.t if t is None else t)
+
+
 def _sim_fit(model: TwinModel, d: PeriodData) -> np.ndarray:
-    s = simulate_period(model, d.command, d.t_fit)
+    s = simulate_data(model, d, d.t_fit)
     return s - s.mean(axis=0)[None, :]
 
 
@@ -248,7 +275,7 @@ def residual_rel(model: TwinModel, data: list) -> float:
     """The contract's ||measured - simulated|| / ||measured|| over every used sample of every experiment."""
     num = den = 0.0
     for d in data:
-        s = simulate_period(model, d.command, d.t)
+        s = simulate_data(model, d)
         num += d.periods * float(((d.mean - s) ** 2).sum()) + float(d.scatter_sq.sum())
         den += float(d.measured_sq.sum())
     return math.sqrt(num / den) if den > 0 else float("nan")
@@ -290,6 +317,8 @@ def _determinable(effect: Effect, base: TwinModel, data: list, terms: list) -> n
         for d in data:
             moving |= set(d.dofs)
         mask = np.array([x in moving for x in DOFS[:3]])
+    elif effect.name == "trigger_jitter":
+        mask[0] = False  # the first experiment's delay is the common one
     elif effect.name == "datum_offset":
         # an offset along an axis shows through the moments of forces across it: needs some force or rotation
         mask = np.ones(3, dtype=bool)
@@ -358,6 +387,8 @@ def _start(effect: Effect, base: TwinModel, data: list, fixed: list) -> np.ndarr
     chi^2 has more than one valley when the phase turns by more than a radian over the band)."""
     th = np.array(effect.null, dtype=float)
     current = effect.from_model(_model_of(base, fixed))
+    if effect.name == "trigger_jitter":
+        return np.zeros(effect.size)
     if effect.name in ("time_delay", "servo_lag"):
         grid = np.concatenate([[current[0]], [0.0, 0.002, 0.005, 0.01], np.arange(0.02, 0.3001, 0.02)])
         vals = [chi2(effect.apply(_model_of(base, fixed), [g]), data) for g in grid]
@@ -372,6 +403,11 @@ def _screen(name: str, base: TwinModel, data: list, terms: list, only=None):
     cannot determine any of its parameters. ``only`` restricts to some parameters. A load coupling is fitted
     with the fx / fy gains set free of their static part (it belongs to the coupling)."""
     e = CATALOGUE[name]
+    if name == "trigger_jitter":
+        # relative to the common delay, which must be there first; the first experiment is the reference
+        if len(data) < 2 or not any(t.effect.name == "time_delay" for t in terms):
+            return None
+        e = jitter_effect([d.experiment_id for d in data])
     mask = _determinable(e, base, data, terms)
     if only is not None:
         keep = np.zeros_like(mask)
@@ -431,8 +467,8 @@ class Diagnosis:
         return {f.effect: f.parameters for f in self.findings}
 
 
-def diagnose(base: TwinModel, data: list, *, candidates=None, min_gain: float = 0.01, max_effects: int = 4,
-             progress=None) -> Diagnosis:
+def diagnose(base: TwinModel, data: list, *, candidates=None, min_gain: float = 0.01,
+             min_residual_gain: float = 0.001, max_effects: int = 4, progress=None) -> Diagnosis:
     """Greedy forward selection of effects (module docstring, step 3). ``candidates``: names from
     :data:`CATALOGUE` (default all). ``progress(message)`` reports each fit."""
     names = list(candidates) if candidates is not None else list(PREFERENCE)
@@ -485,6 +521,9 @@ def diagnose(base: TwinModel, data: list, *, candidates=None, min_gain: float = 
         model = _model_of(base, refit)
         rr_after = residual_rel(model, data)
         gain = 1.0 - rr_after / rr_now if rr_now > 0 else 0.0
+        if gain < min_residual_gain:  # significant but immaterial (a 0.1 % gain on a noise-free fake)
+            rejected.append((name, drop, threshold))
+            break
         terms = refit
         findings.append((name, rr_now, rr_after, gain, c2_now - c2_joint, q))
         c2_now, rr_now = c2_joint, rr_after
@@ -500,7 +539,7 @@ def diagnose(base: TwinModel, data: list, *, candidates=None, min_gain: float = 
 # --------------------------------------------------------------------------------------------------- analysis
 def _line_ratio(model: TwinModel, d: PeriodData):
     """(lines, ratio (L, 6) complex measured / simulated, weight (L, 6)) at the experiment's excited lines."""
-    s = simulate_period(model, d.command, d.t)
+    s = simulate_data(model, d)
     M = np.fft.rfft(d.mean, axis=0) / d.mean.shape[0]
     S = np.fft.rfft(s, axis=0) / s.shape[0]
     k = d.lines
@@ -541,7 +580,7 @@ def analyse(model: TwinModel, data: list) -> dict:
     corr_acc = np.zeros((6, 4))
     den = np.zeros(6)
     for d in data:
-        s = simulate_period(model, d.command, d.t)
+        s = simulate_data(model, d)
         r = d.mean - s
         M = np.fft.rfft(d.mean, axis=0) / d.t.size
         K = d.t_fit.size // 2
@@ -649,13 +688,19 @@ def evidence(name: str, term: _Term, base: TwinModel, model: TwinModel, data: li
     if name == "loadcell_misalignment":
         return (f"forces leak between the load cell's axes as from a turn of {np.round(np.degrees(th), 3).tolist()} deg "
                 f"(+- {np.round(np.degrees(np.nan_to_num(sd)), 3).tolist()} deg) of its axes")
+    if name == "trigger_jitter":
+        total = {eid: 1e3 * (model.delay_s + v) for eid, v in zip(term.effect.labels, th)}
+        lo, hi = min(total, key=total.get), max(total, key=total.get)
+        return (f"the phase slope differs between experiments: the motion lags its command by {total[lo]:.1f} ms in "
+                f"{lo} and {total[hi]:.1f} ms in {hi} (per-experiment delays +- "
+                f"{1e3 * float(np.nanmax(np.nan_to_num(sd, nan=0.0))):.2f} ms); one delay for all cannot fit both")
     return name
 
 
 def _axial_spread(model: TwinModel, data: list) -> float:
     spread = 0.0
     for d in data:
-        s = simulate_period(model, d.command, d.t)
+        s = simulate_data(model, d)
         spread = max(spread, float(s[:, 2].max() - s[:, 2].min()) / 2)
     return spread
 
@@ -666,6 +711,10 @@ def model_effects_dict(model: TwinModel) -> dict:
     out = {}
     for name in PREFERENCE:
         e = CATALOGUE[name]
+        if name == "trigger_jitter":
+            if not model.experiment_delays_s:
+                continue
+            e = jitter_effect([k for k, _ in model.experiment_delays_s])
         th = e.from_model(model)
         if np.allclose(th, e.null):
             continue
@@ -684,5 +733,11 @@ def effects_to_model(model: TwinModel, effects: dict) -> TwinModel:
             raise ValueError(f"effects: unknown effect {name!r}; the catalogue has {sorted(CATALOGUE)}")
         if not isinstance(params, dict):
             raise ValueError(f"effects.{name}: expected a mapping of parameters, got {params!r}")
-        model = CATALOGUE[name].apply(model, CATALOGUE[name].theta_from_json(params))
+        e = CATALOGUE[name]
+        if name == "trigger_jitter":
+            extra = params.get("extra_delay_s")
+            if not isinstance(extra, dict) or not extra:
+                raise ValueError(f"effect trigger_jitter: expected extra_delay_s: {{experiment_id: s}}, got {params!r}")
+            e = jitter_effect(list(extra))
+        model = e.apply(model, e.theta_from_json(params))
     return model

@@ -73,6 +73,8 @@ class TwinModel:
     noise_std: np.ndarray = field(default_factory=lambda: np.zeros(6))
     drift: np.ndarray = field(default_factory=lambda: np.zeros(6))  # amplitude at the trigger, N and N m
     drift_time_constant_s: float = 30.0
+    # ((experiment_id, s), ...): an experiment's motion starts this much later than delay_s (a trigger raised late)
+    experiment_delays_s: tuple = ()
 
     def __post_init__(self):
         if self.hydro_method not in ("periodic", "impulse"):
@@ -93,6 +95,12 @@ class TwinModel:
             raise ValueError("noise_std: standard deviations must be >= 0")
         if len(self.loadcell_coupling) != 2:
             raise ValueError("loadcell_coupling: expected (k_fx, k_fy) in 1/N")
+        pairs = tuple((str(k), float(v)) for k, v in (self.experiment_delays_s.items()
+                                                     if isinstance(self.experiment_delays_s, dict)
+                                                     else self.experiment_delays_s))
+        if any(not np.isfinite(v) or self.delay_s + v < 0 for _, v in pairs):
+            raise ValueError(f"experiment_delays_s: every delay_s + extra must be finite and >= 0, got {pairs}")
+        object.__setattr__(self, "experiment_delays_s", pairs)
 
     @classmethod
     def from_setup(cls, setup, hydro=None, **effects) -> "TwinModel":
@@ -117,6 +125,13 @@ class TwinModel:
 
     def with_effects(self, **effects) -> "TwinModel":
         return replace(self, **effects)
+
+    def for_experiment(self, experiment_id: str) -> "TwinModel":
+        """The model of one experiment: its own extra delay (``experiment_delays_s``) added to ``delay_s``."""
+        if not self.experiment_delays_s:
+            return self
+        extra = dict(self.experiment_delays_s).get(str(experiment_id), 0.0)
+        return replace(self, delay_s=self.delay_s + extra, experiment_delays_s=())
 
 
 def body_volume(geometry: dict):

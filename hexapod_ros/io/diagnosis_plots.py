@@ -15,8 +15,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from hexapod_ros.core.diagnosis import CHANNELS
-from hexapod_ros.core.twin import simulate_period
+from hexapod_ros.core.diagnosis import CHANNELS, simulate_data
 
 __all__ = ["plot_residual_spectra", "plot_line_ratios"]
 _UNITS = ("N", "N", "N", "N m", "N m", "N m")
@@ -32,7 +31,7 @@ def _residual_power(model, data):
     """{period_s: (f (K,), power (K, 6), noise (6,), excited bins)} summed over experiments of each period."""
     out = {}
     for d in data:
-        s = simulate_period(model, d.command, d.t)
+        s = simulate_data(model, d)
         R = np.fft.rfft(d.mean - s, axis=0) / d.t.size
         K = d.t_fit.size // 2
         p = np.abs(R[1:K]) ** 2
@@ -76,7 +75,7 @@ def plot_residual_spectra(path, base, extended, data, title: str = "") -> Path:
 def _ratios(model, data):
     f, R, W = [], [], []
     for d in data:
-        s = simulate_period(model, d.command, d.t)
+        s = simulate_data(model, d)
         M = np.fft.rfft(d.mean, axis=0) / d.t.size
         S = np.fft.rfft(s, axis=0) / d.t.size
         k = d.lines
