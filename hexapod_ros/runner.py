@@ -45,8 +45,9 @@ class ExperimentOutcome:
 
 class CampaignRunner(Node):
     def __init__(self, *, planner: str = "/planner", bridge: str = "/galil_bridge", loadcell: str = "/loadcell",
-                 **kwargs):
+                 recorder: str = "recorder", **kwargs):
         super().__init__("runner", **kwargs)
+        self._recorder = recorder  # the node that must record the contract's topics ('' = none required)
         self._plan = self.create_client(PlanMotion, f"{planner}/plan")
         self._tare = self.create_client(Trigger, f"{loadcell}/tare")
         self._setup_pub = self.create_publisher(String, "/hexapod/setup", latched_qos())
@@ -78,6 +79,20 @@ class CampaignRunner(Node):
         while missing and time.monotonic() < deadline:
             missing = [c for c in missing if not c.wait_for_service(timeout_sec=0.5)]
         return [c.srv_name for c in missing]
+
+    def recorder_missing(self, timeout: float = 30.0) -> list:
+        """The contract topics the recorder node has not subscribed to within ``timeout`` s ([] when it has, or when
+        no recorder is required): START is only published once every event and sample will be recorded."""
+        from hexapod_ros.io.bags import CONTRACT_TOPICS
+        if not self._recorder:
+            return []
+        deadline = time.monotonic() + timeout
+        while True:
+            missing = [t for t in CONTRACT_TOPICS
+                       if not any(i.node_name == self._recorder for i in self.get_subscriptions_info_by_topic(t))]
+            if not missing or time.monotonic() > deadline:
+                return missing
+            time.sleep(0.1)
 
     def _call(self, client, request, what: str, timeout: float = 30.0):
         if not client.wait_for_service(timeout_sec=10.0):
@@ -148,7 +163,12 @@ class CampaignRunner(Node):
                 return out
             time.sleep(0.2)
         out.steps.append("tared")
-        # 5. START, then 6. execute
+        # 5. arm the recording (the recorder subscribed to every contract topic), START, then 6. execute
+        missing = self.recorder_missing(30.0)
+        if missing:
+            out.message = (f"the recorder node '{self._recorder}' has not subscribed to {', '.join(missing)} after "
+                           "30 s: nothing of this experiment would be recorded (is the recorder running?)")
+            return out
         self._event(now(), eid, ExperimentEvent.START, design_json)
         res = self._call(self._plan, PlanMotion.Request(mode=PlanMotion.Request.FILE, file=str(trajectory)),
                          f"{eid}: execute")

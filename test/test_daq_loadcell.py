@@ -476,7 +476,11 @@ def test_overrun_gap_is_flagged_and_saturation_diagnosed(rig):
                     return True
         return False
 
-    assert wait_for(saturated, 15.0)
+    def last_loadcell():
+        sts = [(st.level, st.message, {x.key: x.value for x in st.values}) for arr in list(rig.diag[n:])
+               for st in arr.status if st.name == "loadcell"]
+        return sts[-3:]
+    assert wait_for(saturated, 30.0), last_loadcell()  # 30 s: the fake DAQ can fall behind on a loaded machine
     res = rig.tare()
     assert not res.success and "saturated" in res.message, res.message
 

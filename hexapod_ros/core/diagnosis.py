@@ -243,6 +243,8 @@ def jitter_effect(experiment_ids) -> Effect:
     n = len(experiment_ids)
     return Effect("trigger_jitter", tuple(str(e) for e in experiment_ids), (0.0,) * n, (0.005,) * n, (-0.5,) * n,
                   (0.5,) * n, "experiment_delays_s", CATALOGUE["trigger_jitter"].what)
+
+
 # ties (fits within the information criterion of each other) go to the earlier, simpler explanation
 PREFERENCE = ("time_delay", "loadcell_gain", "datum_offset", "servo_lag", "loadcell_load_coupling",
               "quadratic_drag", "loadcell_misalignment", "trigger_jitter")
@@ -459,7 +461,7 @@ class Diagnosis:
     chi2_baseline: float
     chi2_extended: float
     n_residuals: int
-    rejected: list  # (effect, delta_chi2, threshold, reason) of the last round
+    rejected: list  # (effect, delta_chi2, threshold) of the candidates not accepted in the last round
     terms: list
 
     def effects(self) -> dict:
@@ -470,11 +472,14 @@ class Diagnosis:
 def diagnose(base: TwinModel, data: list, *, candidates=None, min_gain: float = 0.01,
              min_residual_gain: float = 0.001, max_effects: int = 4, progress=None) -> Diagnosis:
     """Greedy forward selection of effects (module docstring, step 3). ``candidates``: names from
-    :data:`CATALOGUE` (default all). ``progress(message)`` reports each fit."""
+    :data:`CATALOGUE` (default all); at most ``max_effects`` are accepted. ``progress(message)`` reports each
+    fit."""
     names = list(candidates) if candidates is not None else list(PREFERENCE)
     for n in names:
         if n not in CATALOGUE:
             raise ValueError(f"unknown effect {n!r}; the catalogue has {sorted(CATALOGUE)}")
+    if not data:
+        raise ValueError("no experiment to diagnose")
     n_res = sum(d.mean_fit.size for d in data)
     ln_n = math.log(n_res)
     terms: list = []
