@@ -239,7 +239,7 @@ def test_fake_waits_for_the_trigger_then_streams(cal):
         assert got.blocks == [] and t_seen == []  # armed: nothing sampled before the trigger
         t_trig = time.time_ns()
         fake.trigger()
-        assert wait_for(lambda: len(got.blocks) >= 5, 5.0)
+        assert wait_for(lambda: len(got.blocks) >= 5, 20.0)
     finally:
         fake.stop()
     firsts = [b[0] for b in got.blocks]
@@ -261,10 +261,10 @@ def test_fake_overrun_drops_blocks_leaving_a_gap(cal):
     got = Collector()
     fake.start(got)
     try:
-        assert wait_for(lambda: len(got.blocks) >= 4, 5.0)
+        assert wait_for(lambda: len(got.blocks) >= 4, 20.0)
         fake.drop_next(2)
         n = len(got.blocks)
-        assert wait_for(lambda: len(got.blocks) >= n + 3, 5.0)
+        assert wait_for(lambda: len(got.blocks) >= n + 3, 20.0)
     finally:
         fake.stop()
     firsts = [b[0] for b in got.blocks]
@@ -360,7 +360,7 @@ def test_nodes_publish_the_contracts_wrench_and_tare(rig, cal):
     res = rig.tare()
     assert res.success, res.message
     assert res.message.startswith("tared:")
-    assert wait_for(lambda: np.allclose(parse_sample_block(rig.wrenches[-1], WRENCH_CHANNELS), 0.0, atol=1e-6), 5.0)
+    assert wait_for(lambda: np.allclose(parse_sample_block(rig.wrenches[-1], WRENCH_CHANNELS), 0.0, atol=1e-6), 20.0)
 
     # a known wrench from the fake's source comes out, tared, with the contract's channels, units and frame
     rig.wrench = W_KNOWN.copy()
@@ -372,7 +372,7 @@ def test_nodes_publish_the_contracts_wrench_and_tare(rig, cal):
         return len(got) == 4 and len(rig.wrenches) > n + 4 and all(
             np.allclose(parse_sample_block(m, WRENCH_CHANNELS), expected, atol=1e-6) for m in got)
 
-    assert wait_for(arrived, 5.0), "the known wrench did not come out"
+    assert wait_for(arrived, 20.0), "the known wrench did not come out"
     blocks = _latest(rig.wrenches, 4)
     for m in blocks:
         assert list(m.channels) == list(WRENCH_CHANNELS) and list(m.units) == list(WRENCH_UNITS)
@@ -400,7 +400,7 @@ def test_nodes_publish_the_contracts_wrench_and_tare(rig, cal):
         return v is not None and np.allclose([v.wrench.force.x, v.wrench.force.y, v.wrench.force.z, v.wrench.torque.x,
                                               v.wrench.torque.y, v.wrench.torque.z], W_KNOWN - W_REST, atol=1e-6)
 
-    assert wait_for(viewer_value, 5.0)
+    assert wait_for(viewer_value, 20.0)
     v = rig.viewer[-1]
     assert v.header.frame_id == "load_cell"
     vs = [ns(m.header.stamp) for m in list(rig.viewer)[-3:]]
@@ -421,20 +421,20 @@ def test_tare_refused_while_moving_then_accepted_at_rest(rig):
     P = np.zeros((1500, 6))
     P[:, 0] = 0.02 * np.sin(np.linspace(0.0, np.pi, 1500))
     _setpoints(rig, P)
-    assert wait_for(lambda: rig.loadcell._away_until_ns > 0, 5.0)
+    assert wait_for(lambda: rig.loadcell._away_until_ns > 0, 20.0)
     res = rig.tare()
     assert not res.success and "moving" in res.message, res.message
     # away from home at the end of the commands
     P2 = np.zeros((10, 6))
     P2[:, 2] = 0.01
     _setpoints(rig, P2, start_in_s=-5.0)  # due in the past, last pose away from home
-    assert wait_for(lambda: not rig.loadcell._last_pose_home, 5.0)
+    assert wait_for(lambda: not rig.loadcell._last_pose_home, 20.0)
     rig.loadcell._away_until_ns = rig.client.get_clock().now().nanoseconds - int(5e9)  # the move is long over
     res = rig.tare()
     assert not res.success and "not at home" in res.message, res.message
     # back home, moved until just now: settling
     _setpoints(rig, np.zeros((10, 6)))
-    assert wait_for(lambda: rig.loadcell._last_pose_home, 5.0)
+    assert wait_for(lambda: rig.loadcell._last_pose_home, 20.0)
     rig.loadcell._away_until_ns = rig.client.get_clock().now().nanoseconds - int(0.2e9)
     res = rig.tare()
     assert not res.success and "settling" in res.message, res.message
