@@ -47,10 +47,12 @@ def fake_node_parameters(setup_file, fake_delay: float, noise_v: float, start_de
 def spawn_fake_nodes(setup_file, fake_delay: float, noise_v: float, log_path) -> list:
     """Start the fake hardware's nodes (:func:`fake_node_parameters`), one process each, as an operator would with
     ``ros2 run``; their output goes to ``log_path``. Returns the processes (stop them with :func:`stop_processes`).
-    The planner's sample 0 is due 2 s after acceptance: discovery between processes takes longer than within one."""
+    The planner's sample 0 is due 5 s after acceptance: a 202 s trajectory is a 19 MB message between processes,
+    which the bridge checks again and pre-loads before its release (with 2 s, one release of a fresh-clone run came
+    38 ms late)."""
     import subprocess
     specs = [(module, [f"{k}:={str(v).lower() if isinstance(v, bool) else v}" for k, v in params.items()])
-             for module, params in fake_node_parameters(setup_file, fake_delay, noise_v, 2.0)]
+             for module, params in fake_node_parameters(setup_file, fake_delay, noise_v, 5.0)]
     log = open(log_path, "w")
     procs = []
     for module, params in specs:
