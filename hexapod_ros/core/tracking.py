@@ -5,8 +5,8 @@
   pattern's outer corner, x along the 9 columns, y along the 7 rows, z out of the printed face into the board.
 - **Detection and pose** (:func:`detect_board`): OpenCV's ChArUco detector, the matched corners, ``solvePnP``
   (IPPE for a plane, then Levenberg-Marquardt). A frame gives no pose, and says why, when it is blurred
-  (variance of the Laplacian), saturated, shows fewer than ``min_corners`` corners or only collinear ones, or
-  reprojects worse than ``max_reprojection_px``. A partly hidden board still gives a pose from what is seen.
+  (:func:`image_quality`), saturated (in the whole frame or where the board is), shows fewer than ``min_corners``
+  corners or only collinear ones, or reprojects worse than ``max_reprojection_px``. A partly hidden board still gives a pose from what is seen.
 - **Camera calibration** (:func:`calibrate_camera`): intrinsics and distortion from board views, with the RMS
   reprojection error.
 - **Eye-to-hand calibration** (:func:`eye_to_hand`): the camera is fixed to the base and the board to the platform.
@@ -103,9 +103,13 @@ class BoardPose:
 
 
 def image_quality(gray: np.ndarray) -> tuple[float, float]:
-    """(sharpness: variance of the Laplacian, saturated: fraction of pixels at 255 or 0) of a grey image."""
-    lap = cv2.Laplacian(gray, cv2.CV_32F, ksize=3)
-    sharp = float(lap.var())
+    """(sharpness, saturated) of a grey image: the variance of its Laplacian over its own variance (independent of
+    the contrast and of how much of the frame the board fills: about 2 for a sharp board at half size, 0.2 for one
+    blurred by 4 px), and the fraction of its pixels at 0 or 255."""
+    g = gray.astype(np.float32)
+    lap = cv2.Laplacian(g, cv2.CV_32F, ksize=3)
+    var = float(g.var())
+    sharp = float(lap.var()) / var if var > 0 else 0.0
     sat = float(np.count_nonzero(gray >= 255) + np.count_nonzero(gray <= 0)) / gray.size
     return sharp, sat
 
@@ -119,29 +123,51 @@ _DETECTORS: dict = {}
 
 
 def detect_board(image: np.ndarray, spec: BoardSpec, camera: Camera, *, min_corners: int = 8,
-                 max_reprojection_px: float = 1.0, min_sharpness: float = 20.0,
-                 max_saturated: float = 0.05) -> BoardPose:
-    """Detect the board in one frame and estimate its pose in the camera (module docstring)."""
+                 max_reprojection_px: float = 0.5, min_sharpness: float = 0.25,
+                 max_saturated: float = 0.05, detect_scale: float = 0.5) -> BoardPose:
+    """Detect the board in one frame and estimate its pose in the camera (module docstring).
+
+    The markers are found on the image scaled by ``detect_scale`` (half size by default: a quarter of the
+    pixels), and the ChArUco corners then refined to sub-pixel on the full image (``cornerSubPix``); the quality
+    figures are taken on the scaled image too. ``detect_scale=1`` detects at full size."""
     gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
     if gray.dtype != np.uint8:
         raise ValueError(f"image: expected 8-bit pixels, got {gray.dtype}")
-    sharp, sat = image_quality(gray)
+    if not 0 < detect_scale <= 1:
+        raise ValueError(f"detect_scale: expected 0 < scale <= 1, got {detect_scale}")
+    small = gray if detect_scale == 1 else cv2.resize(gray, None, fx=detect_scale, fy=detect_scale,
+                                                      interpolation=cv2.INTER_AREA)
+    sharp, sat = image_quality(small)
     if sat > max_saturated:
         return BoardPose(False, f"saturated: {100 * sat:.1f} % of the pixels are at 0 or 255 (limit "
                                 f"{100 * max_saturated:g} %)", sharpness=sharp, saturated=sat)
     if sharp < min_sharpness:
-        return BoardPose(False, f"blurred: sharpness {sharp:.1f} (variance of the Laplacian) below {min_sharpness:g}",
+        return BoardPose(False, f"blurred: sharpness {sharp:.3f} (Laplacian over image variance) below "
+                                f"{min_sharpness:g}",
                          sharpness=sharp, saturated=sat)
     det = _DETECTORS.get(spec)
     if det is None:
         det = _DETECTORS[spec] = _detector(spec)
-    ch_corners, ch_ids, _, marker_ids = det.detectBoard(gray)
+    ch_corners, ch_ids, _, marker_ids = det.detectBoard(small)
     n = 0 if ch_ids is None else len(ch_ids)
+    if n and detect_scale != 1:
+        win = max(3, int(round(2.5 / detect_scale)))
+        ch_corners = cv2.cornerSubPix(gray, ((ch_corners + 0.5) / detect_scale - 0.5).astype(np.float32),
+                                      (win, win), (-1, -1),
+                                      (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
     if n < min_corners:
         seen = 0 if marker_ids is None else len(marker_ids)
         return BoardPose(False, ("no board in view" if seen == 0 and n == 0 else
                                  f"too few corners: {n} ChArUco corners ({seen} markers), at least {min_corners} "
                                  "needed"), n_corners=n, sharpness=sharp, saturated=sat)
+    # saturation where the board is: the clipped squares move the corners (the whole frame may be mostly dark)
+    x0, y0 = np.floor(ch_corners.reshape(-1, 2).min(axis=0)).astype(int)
+    x1, y1 = np.ceil(ch_corners.reshape(-1, 2).max(axis=0)).astype(int) + 1
+    roi = gray[max(0, y0):y1, max(0, x0):x1]
+    sat_board = float(np.count_nonzero(roi >= 255) + np.count_nonzero(roi <= 0)) / max(1, roi.size)
+    if sat_board > max_saturated:
+        return BoardPose(False, f"saturated: {100 * sat_board:.1f} % of the board's pixels are at 0 or 255 (limit "
+                                f"{100 * max_saturated:g} %)", n_corners=n, sharpness=sharp, saturated=sat_board)
     board = det.getBoard()
     if board.checkCharucoCornersCollinear(ch_ids):
         return BoardPose(False, f"the {n} corners seen are collinear: no pose from one line", n_corners=n,
@@ -276,6 +302,11 @@ def eye_to_hand(T_platform_in_base, T_board_in_cam, *, min_samples: int = 6,
         raise TrackingError(f"hand-eye: {len(A)} platform poses but {len(B)} board poses")
     if len(A) < min_samples:
         raise TrackingError(f"hand-eye: {len(A)} sample(s), at least {min_samples} needed (motions in all six DOFs)")
+    for name, Ts in (("platform pose", A), ("board pose", B)):
+        for k, T in enumerate(Ts):
+            if T.shape != (4, 4) or abs(np.linalg.det(T[:3, :3]) - 1.0) > 1e-6:
+                raise TrackingError(f"hand-eye: {name} {k} is not a rigid transform (4 x 4 with a rotation of "
+                                    "determinant +1)")
     sv = np.degrees(_rotation_spread(A))
     if sv.size < 3 or sv[2] < min_spread_deg * np.sqrt(len(A)):
         which = "about one axis" if sv[1] < min_spread_deg * np.sqrt(len(A)) else "about two axes only"

@@ -1,0 +1,186 @@
+"""Camera backends behind one small interface: ``grab() -> (stamp_ns, image)`` of 8-bit grey frames.
+
+- :class:`OpenCVCamera`: ``cv2.VideoCapture`` (a USB or GigE camera OpenCV can open, or a video file).
+- :class:`FolderCamera`: the images of a folder, in name order (recorded frames, the calibration views).
+- :class:`PylonCamera`: a Basler camera through ``pypylon`` (an optional extra: ``pip install pypylon``).
+- :class:`SyntheticCamera`: the fake. It renders the ChArUco board at the platform's pose through a pinhole model
+  with distortion (``T_P/B`` from a pose source, the camera at ``T_Cam/B``, the board at ``T_Ch/P``), then adds
+  blur and noise. Every pixel looks up the board's texture where its (distorted) ray meets the board's plane.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from hexapod_ros.core.tracking import BoardSpec, Camera, invert
+
+__all__ = ["CameraBackend", "CameraError", "OpenCVCamera", "FolderCamera", "PylonCamera", "SyntheticCamera",
+           "render_board"]
+
+
+class CameraError(RuntimeError):
+    """A camera that cannot be opened or read; the message says which and why."""
+
+
+class CameraBackend:
+    def grab(self) -> tuple[int, np.ndarray]:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def close(self) -> None:
+        pass
+
+
+def _grey(im: np.ndarray) -> np.ndarray:
+    return im if im.ndim == 2 else cv2.cvtColor(im, cv2.COLOR_BGR2GRAY)
+
+
+class OpenCVCamera(CameraBackend):
+    def __init__(self, source=0):
+        self.cap = cv2.VideoCapture(source)
+        if not self.cap.isOpened():
+            raise CameraError(f"OpenCV cannot open camera {source!r}")
+
+    def grab(self):
+        ok, im = self.cap.read()
+        if not ok:
+            raise CameraError("the camera returned no frame")
+        return time.time_ns(), _grey(im)
+
+    def close(self):
+        self.cap.release()
+
+
+class FolderCamera(CameraBackend):
+    def __init__(self, folder, pattern: str = "*.png"):
+        self.files = sorted(Path(folder).glob(pattern))
+        if not self.files:
+            raise CameraError(f"no {pattern} images in {folder}")
+        self.i = 0
+
+    def grab(self):
+        if self.i >= len(self.files):
+            raise CameraError(f"{len(self.files)} images of the folder all read")
+        f = self.files[self.i]
+        self.i += 1
+        im = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
+        if im is None:
+            raise CameraError(f"{f}: not an image OpenCV can read")
+        return time.time_ns(), im
+
+
+class PylonCamera(CameraBackend):  # pragma: no cover - needs a Basler camera
+    def __init__(self, serial: str = ""):
+        try:
+            from pypylon import pylon
+        except ImportError as exc:
+            raise CameraError("pypylon is not installed (pip install pypylon) for a Basler camera") from exc
+        factory = pylon.TlFactory.GetInstance()
+        devices = [d for d in factory.EnumerateDevices() if not serial or d.GetSerialNumber() == serial]
+        if not devices:
+            raise CameraError(f"no Basler camera{' ' + serial if serial else ''} found")
+        self._pylon = pylon
+        self.cam = pylon.InstantCamera(factory.CreateDevice(devices[0]))
+        self.cam.Open()
+        self.cam.StartGrabbing(pylon.GrabStrategy_LatestImageOnly)
+
+    def grab(self):
+        r = self.cam.RetrieveResult(1000, self._pylon.TimeoutHandling_ThrowException)
+        try:
+            if not r.GrabSucceeded():
+                raise CameraError(f"Basler grab failed: {r.ErrorDescription}")
+            return time.time_ns(), _grey(r.Array)
+        finally:
+            r.Release()
+
+    def close(self):
+        self.cam.StopGrabbing()
+        self.cam.Close()
+
+
+class _Texture:
+    """The printed board as an image, ``px_per_m`` pixels per metre, white margin around the pattern."""
+
+    def __init__(self, spec: BoardSpec, px_per_square: int = 60, margin_squares: float = 0.5,
+                 prefilter_px: float = 0.6):
+        self.spec = spec
+        self.px_per_m = px_per_square / spec.square_m
+        m = int(round(margin_squares * px_per_square))
+        w, h = spec.squares_x * px_per_square, spec.squares_y * px_per_square
+        img = spec.board().generateImage((w, h), marginSize=0, borderBits=1)
+        self.image = cv2.copyMakeBorder(img, m, m, m, m, cv2.BORDER_CONSTANT, value=255).astype(np.float32)
+        if prefilter_px > 0:  # anti-aliasing: the texture is sampled at about one texel per camera pixel
+            self.image = cv2.GaussianBlur(self.image, (0, 0), prefilter_px)
+        self.margin = m
+
+
+def render_board(spec: BoardSpec, camera: Camera, T_board_in_cam: np.ndarray, *, noise: float = 2.0,
+                 blur_px: float = 0.7, background: float = 60.0, rng=None, texture: _Texture | None = None,
+                 rays=None) -> np.ndarray:
+    """An 8-bit grey image of the board at ``T_board_in_cam`` seen by ``camera``: exact ray-plane intersection per
+    pixel through the distortion model, bilinear texture (pre-filtered against aliasing), a Gaussian blur of
+    ``blur_px`` (the lens and the pixel's area; 0.7 px by default, more for a blurred frame), Gaussian noise (grey
+    levels)."""
+    tex = texture or _Texture(spec)
+    w, h = camera.size
+    if rays is None:
+        rays = undistorted_rays(camera)
+    x, y = rays
+    R, t = T_board_in_cam[:3, :3], T_board_in_cam[:3, 3]
+    # the ray s (x, y, 1) meets the plane z_board = 0: solve [r1 r2 -d] [X Y s]^T = -t per pixel (Cramer)
+    r1, r2 = R[:, 0], R[:, 1]
+    n = np.cross(r1, r2)
+    denom = n[0] * x + n[1] * y + n[2]
+    s = (n @ t) / denom
+    px, py, pz = s * x - t[0], s * y - t[1], s - t[2]
+    X = r1[0] * px + r1[1] * py + r1[2] * pz
+    Y = r2[0] * px + r2[1] * py + r2[2] * pz
+    # texture pixel i covers [i - 0.5, i + 0.5): board point 0 is the edge of pixel 0, at -0.5
+    mapx = (X * tex.px_per_m + tex.margin - 0.5).astype(np.float32)
+    mapy = (Y * tex.px_per_m + tex.margin - 0.5).astype(np.float32)
+    behind = s <= 0
+    mapx[behind] = -1
+    img = cv2.remap(tex.image, mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=background)
+    if blur_px > 0:
+        img = cv2.GaussianBlur(img, (0, 0), blur_px)
+    if noise > 0:
+        rng = rng or np.random.default_rng()
+        img = img + rng.normal(0.0, noise, img.shape).astype(np.float32)
+    return np.clip(img * (200.0 / 255.0) + 20.0, 0, 255).astype(np.uint8)
+
+
+def undistorted_rays(camera: Camera):
+    """(x, y) (h, w) float32: the normalised, undistorted coordinates of every pixel's ray."""
+    w, h = camera.size
+    u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    pts = np.stack([u.ravel(), v.ravel()], axis=1).reshape(-1, 1, 2)
+    und = cv2.undistortPoints(pts, camera.K, camera.dist, None, None, None,
+                              (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-9))
+    und = und.reshape(h, w, 2)
+    return und[..., 0].copy(), und[..., 1].copy()
+
+
+class SyntheticCamera(CameraBackend):
+    """The fake camera: the board on the platform at ``pose_source()`` (T_P/B, 4 x 4), seen from ``T_cam_in_base``."""
+
+    def __init__(self, spec: BoardSpec, camera: Camera, T_cam_in_base: np.ndarray, T_board_in_platform: np.ndarray,
+                 pose_source, *, noise: float = 2.0, blur_px: float = 0.7, seed: int = 0):
+        self.spec, self.camera = spec, camera
+        self.T_cam_in_base = np.asarray(T_cam_in_base, dtype=float)
+        self.T_board_in_platform = np.asarray(T_board_in_platform, dtype=float)
+        self.pose_source = pose_source
+        self.noise, self.blur_px = noise, blur_px
+        self.rng = np.random.default_rng(seed)
+        self.texture = _Texture(spec)
+        self.rays = undistorted_rays(camera)
+
+    def board_in_cam(self, T_platform_in_base: np.ndarray) -> np.ndarray:
+        return invert(self.T_cam_in_base) @ T_platform_in_base @ self.T_board_in_platform
+
+    def grab(self):
+        T_pb = self.pose_source()
+        img = render_board(self.spec, self.camera, self.board_in_cam(T_pb), noise=self.noise, blur_px=self.blur_px,
+                           rng=self.rng, texture=self.texture, rays=self.rays)
+        return time.time_ns(), img
