@@ -71,6 +71,8 @@ setup(
             "hexapod-replay = hexapod_ros.cli.replay:main",
             "hexapod-run = hexapod_ros.cli.run:main",
             "runner = hexapod_ros.nodes.runner:main",
+            "camera_tracker = hexapod_ros.nodes.camera_tracker:main",
+            "hexapod-track = hexapod_ros.cli.track:main",
         ],
     },
 )

@@ -26,7 +26,7 @@ import numpy as np
 
 __all__ = ["BoardSpec", "Camera", "BoardPose", "TrackingError", "detect_board", "image_quality",
            "calibrate_camera", "eye_to_hand", "platform_pose", "pose_to_matrix", "matrix_to_pose", "invert",
-           "rotation_angle_deg", "HandEye"]
+           "rotation_angle_deg", "HandEye", "commanded_platform_pose", "pose_errors"]
 
 
 class TrackingError(ValueError):
@@ -339,7 +339,19 @@ def eye_to_hand(T_platform_in_base, T_board_in_cam, *, min_samples: int = 6,
                    float(np.sqrt(np.mean(np.square(er)))), len(A))
 
 
+def commanded_platform_pose(platform_home_in_base, datum_in_platform, datum_pose) -> np.ndarray:
+    """The platform in base (4 x 4) for a commanded datum pose relative to its home (the setpoint stream):
+    T_P/B = T_P0/B T_D/P X T_D/P^-1, with the platform's home T_P0/B and the datum in the platform T_D/P."""
+    T_dp = pose_to_matrix(datum_in_platform)
+    return pose_to_matrix(platform_home_in_base) @ T_dp @ pose_to_matrix(datum_pose) @ invert(T_dp)
+
+
 def platform_pose(T_cam_in_base: np.ndarray, T_board_in_cam: np.ndarray, T_board_in_platform: np.ndarray):
     """Eq. 9: the platform in the base, T_P/B = T_Cam/B T_Ch/Cam T_P/Ch (T_P/Ch = inverse of the board in the
     platform)."""
     return T_cam_in_base @ T_board_in_cam @ invert(T_board_in_platform)
+
+
+def pose_errors(T_tracked: np.ndarray, T_commanded: np.ndarray) -> tuple[np.ndarray, float]:
+    """(translation error (3,) m in base, rotation error in degrees) of a tracked against a commanded pose."""
+    return T_tracked[:3, 3] - T_commanded[:3, 3], rotation_angle_deg(T_commanded[:3, :3].T @ T_tracked[:3, :3])

@@ -180,7 +180,8 @@ class SyntheticCamera(CameraBackend):
         return invert(self.T_cam_in_base) @ T_platform_in_base @ self.T_board_in_platform
 
     def grab(self):
+        stamp = time.time_ns()  # the instant the platform's pose is sampled: the frame's exposure
         T_pb = self.pose_source()
         img = render_board(self.spec, self.camera, self.board_in_cam(T_pb), noise=self.noise, blur_px=self.blur_px,
                            rng=self.rng, texture=self.texture, rays=self.rays)
-        return time.time_ns(), img
+        return stamp, img

@@ -7,9 +7,10 @@ Every frame goes through :func:`hexapod_ros.core.tracking.detect_board`; a frame
 board, too few or collinear corners, blurred, saturated, a large reprojection error) publishes nothing but is counted
 in ``/diagnostics`` with its reason. With a hand-eye calibration (``handeye_file``) the platform pose in ``base``
 follows by eq. 9 and is published on ``~/pose`` (geometry_msgs/PoseStamped, frame ``base``) and, as a SampleBlock of
-``x y z roll pitch yaw`` (the platform in base, R = Rz Ry Rx), on ``~/platform_pose``; the difference from the
+``x y z roll pitch yaw`` (the platform in base, R = Rz Ry Rx), on ``~/platform_pose`` (one sample per frame with
+a pose, stamped at the frame; ``first_index`` counts the poses published); the difference from the
 commanded platform pose (from ``/hexapod/setpoint`` and the set-up) on ``~/pose_error`` (SampleBlock ``dx dy dz
-droll dpitch dyaw``), with the running RMSE in translation (mm) and rotation (deg) in ``/diagnostics``. Without
+droll dpitch dyaw``), with the running RMSE in translation (mm) and rotation (deg) over the last 300 frames in ``/diagnostics``. Without
 one, the board pose in the camera is published on ``~/board_pose`` and the calibration services collect samples:
 ``~/take_sample`` pairs the latest commanded platform pose with the latest board pose, ``~/compute`` solves the
 eye-to-hand calibration (refusing too few or degenerate samples with the reason), ``~/save`` writes it to
@@ -25,6 +26,7 @@ from __future__ import annotations
 import math
 import sys
 import threading
+import time
 from collections import deque
 from pathlib import Path
 
@@ -37,8 +39,9 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 
-from hexapod_ros.core.tracking import (BoardSpec, Camera, HandEye, TrackingError, detect_board, eye_to_hand, invert,
-                                       matrix_to_pose, platform_pose, pose_to_matrix, rotation_angle_deg)
+from hexapod_ros.core.tracking import (BoardSpec, Camera, HandEye, TrackingError, commanded_platform_pose,
+                                       detect_board, eye_to_hand, invert, matrix_to_pose, platform_pose,
+                                       pose_errors, pose_to_matrix)
 from hexapod_ros.nodes.common import (POSE_CHANNELS, POSE_UNITS, ParameterError, SampleBlockError, declare_parameters,
                                       diagnostic_status, make_sample_block, parse_sample_block, run_node, stamp_at,
                                       stream_qos)
@@ -89,11 +92,8 @@ def load_handeye_file(path) -> HandEye:
 
 
 def commanded_platform_in_base(setup, datum_pose) -> np.ndarray:
-    """The platform in base (4 x 4) for a commanded datum pose relative to its home (the setpoint stream):
-    T_P/B = T_P0/B T_D/P X T_D/P^-1, with the platform's home T_P0/B and the datum in the platform T_D/P."""
-    T_home = pose_to_matrix(setup.platform_home_in_base)
-    T_dp = pose_to_matrix(setup.motion_datum_in_platform)
-    return T_home @ T_dp @ pose_to_matrix(datum_pose) @ invert(T_dp)
+    """:func:`hexapod_ros.core.tracking.commanded_platform_pose` with the set-up's home and datum."""
+    return commanded_platform_pose(setup.platform_home_in_base, setup.motion_datum_in_platform, datum_pose)
 
 
 class CameraTrackerNode(Node):
@@ -121,7 +121,9 @@ class CameraTrackerNode(Node):
         self._samples: list = []
         self._last_board = None
         self._result: HandEye | None = None
-        self._stats = {"frames": 0, "poses": 0, "rejected": 0, "last_reason": "", "sq_t": 0.0, "sq_r": 0.0, "n_err": 0}
+        self._index = {"board": 0, "platform": 0, "error": 0}  # first_index of each stream (poses published)
+        self._stats = {"frames": 0, "poses": 0, "rejected": 0, "last_reason": ""}
+        self._err_window: deque = deque(maxlen=300)  # (translation^2 mm^2, rotation^2 deg^2) of the last frames
         self.backend = self._open_backend()
         if self.camera is None:
             raise ParameterError("parameter 'camera_file': the camera's intrinsics are needed (calibrate it first)")
@@ -131,11 +133,15 @@ class CameraTrackerNode(Node):
         self._board_pub = self.create_publisher(SampleBlock, "~/board_pose", stream_qos(100))
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_subscription(SampleBlock, "/hexapod/setpoint", self._on_setpoint, stream_qos(1000))
-        frames, other = MutuallyExclusiveCallbackGroup(), MutuallyExclusiveCallbackGroup()
-        self.create_timer(1.0 / p["rate_hz"], self._frame, callback_group=frames)
+        other = MutuallyExclusiveCallbackGroup()
         self.create_timer(p["diagnostics_period_s"], self._diagnostics, callback_group=other)
         for name, cb in (("~/take_sample", self._on_take), ("~/compute", self._on_compute), ("~/save", self._on_save)):
             self.create_service(Trigger, name, cb, callback_group=other)
+        # frames on a thread of their own, paced at rate_hz: a frame takes tens of milliseconds (more for the
+        # synthetic camera's rendering), which would hold an executor thread and its timers
+        self._stopping = threading.Event()
+        self._capture = threading.Thread(target=self._capture_loop, daemon=True, name="camera-capture")
+        self._capture.start()
         self.get_logger().info(f"ready: {p['backend']} camera {self.camera.size[0]} x {self.camera.size[1]}, board "
                                f"{self.spec.squares_x} x {self.spec.squares_y} {self.spec.dictionary}, hand-eye "
                                f"{'loaded' if self.handeye else 'none (calibration mode)'}")
@@ -190,13 +196,27 @@ class CameraTrackerNode(Node):
         return commanded_platform_in_base(self.setup, self._commanded_at(now))
 
     # ---------------------------------------------------------------------------------------------- frames
+    def _capture_loop(self):
+        period = 1.0 / self.p["rate_hz"]
+        nxt = time.monotonic()
+        while not self._stopping.is_set() and self.context.ok():
+            try:
+                self._frame()
+            except Exception as exc:  # noqa: BLE001 - reported; the loop goes on (a shutdown ends it)
+                if self._stopping.is_set() or not self.context.ok():
+                    return
+                self._reject(f"frame failed: {type(exc).__name__}: {exc}")
+            nxt = max(nxt + period, time.monotonic())
+            self._stopping.wait(max(0.0, nxt - time.monotonic()))
+
     def _frame(self):
         try:
             stamp_ns, img = self.backend.grab()
         except Exception as exc:  # noqa: BLE001 - a camera fault is reported, not raised into the executor
             self._reject(f"camera: {exc}")
             return
-        stamp_ns = self.get_clock().now().nanoseconds
+        # the backend's stamp: when the frame was exposed (the synthetic camera: when its pose was sampled), on the
+        # system clock that the node's clock also reads
         bp = detect_board(img, self.spec, self.camera, min_corners=self.p["min_corners"],
                           max_reprojection_px=self.p["max_reprojection_px"])
         self._stats["frames"] += 1
@@ -205,8 +225,8 @@ class CameraTrackerNode(Node):
             return
         stamp = stamp_at(stamp_ns)
         self._last_board = (stamp_ns, bp.T)
-        self._board_pub.publish(make_sample_block(stamp, "camera", self.p["rate_hz"], POSE_CHANNELS, POSE_UNITS, 0,
-                                                  matrix_to_pose(bp.T)[None]))
+        self._board_pub.publish(make_sample_block(stamp, "camera", self.p["rate_hz"], POSE_CHANNELS, POSE_UNITS,
+                                                  self._next("board"), matrix_to_pose(bp.T)[None]))
         if self.handeye is None:
             return
         T = platform_pose(self.handeye.T_cam_in_base, bp.T, self.handeye.T_board_in_platform)
@@ -217,22 +237,23 @@ class CameraTrackerNode(Node):
         q = _quaternion(T[:3, :3])
         msg.pose.orientation.x, msg.pose.orientation.y, msg.pose.orientation.z, msg.pose.orientation.w = q
         self._pose_pub.publish(msg)
-        self._pp_pub.publish(make_sample_block(stamp, "base", self.p["rate_hz"], POSE_CHANNELS, POSE_UNITS, 0,
-                                               pose[None]))
+        self._pp_pub.publish(make_sample_block(stamp, "base", self.p["rate_hz"], POSE_CHANNELS, POSE_UNITS,
+                                               self._next("platform"), pose[None]))
         self._stats["poses"] += 1
         if self.setup is not None:
             C = commanded_platform_in_base(self.setup, self._commanded_at(stamp_ns))
-            dt = (T[:3, 3] - C[:3, 3])
-            dr = rotation_angle_deg(C[:3, :3].T @ T[:3, :3])
+            dt, dr = pose_errors(T, C)
             err = matrix_to_pose(invert(C) @ T)
             err[:3] = dt
             self._err_pub.publish(make_sample_block(stamp, "base", self.p["rate_hz"],
-                                                    ("dx", "dy", "dz", "droll", "dpitch", "dyaw"), POSE_UNITS, 0,
-                                                    err[None]))
-            s = self._stats
-            s["sq_t"] += float(dt @ dt) * 1e6
-            s["sq_r"] += dr * dr
-            s["n_err"] += 1
+                                                    ("dx", "dy", "dz", "droll", "dpitch", "dyaw"), POSE_UNITS,
+                                                    self._next("error"), err[None]))
+            self._err_window.append((float(dt @ dt) * 1e6, dr * dr))
+
+    def _next(self, stream: str) -> int:
+        i = self._index[stream]
+        self._index[stream] = i + 1
+        return i
 
     def _reject(self, reason: str):
         self._stats["rejected"] += 1
@@ -276,17 +297,21 @@ class CameraTrackerNode(Node):
         level = "OK" if s["poses"] or self.handeye is None else "WARN"
         if s["frames"] and s["rejected"] == s["frames"]:
             level = "WARN"
-        n = max(1, s["n_err"])
+        win = np.array(list(self._err_window)) if self._err_window else np.zeros((1, 2))
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
         arr.status = [diagnostic_status(
             "camera_tracker", self.p["backend"], level, s["last_reason"] or "tracking",
             {"frames": s["frames"], "poses": s["poses"], "rejected": s["rejected"], "last_reason": s["last_reason"],
-             "rmse_translation_mm": math.sqrt(s["sq_t"] / n), "rmse_rotation_deg": math.sqrt(s["sq_r"] / n),
+             "rmse_translation_mm": float(np.sqrt(win[:, 0].mean())), "rmse_rotation_deg": float(np.sqrt(win[:, 1].mean())),
+             "rmse_frames": len(self._err_window),
              "samples": len(self._samples), "handeye": self.handeye is not None})]
         self._diag_pub.publish(arr)
 
     def destroy_node(self):
+        if hasattr(self, "_stopping"):
+            self._stopping.set()
+            self._capture.join(timeout=5.0)
         if hasattr(self, "backend"):
             self.backend.close()
         return super().destroy_node()

@@ -1,0 +1,175 @@
+"""``hexapod-track``: camera tracking tools (Part F).
+
+    hexapod-track report BAG --out DIR [--setup SETUP.yaml] [--topic /camera_tracker/platform_pose]
+    hexapod-track calibrate-camera FOLDER --out CAMERA.yaml [--pattern '*.png'] [board options]
+
+``report`` compares the tracked platform poses recorded in a bag (the camera tracker's ``~/platform_pose``, recorded
+by the recorder's ``topics`` parameter or ``hexapod-run --track``) with the commanded motion (the contract's
+``/hexapod/setpoint`` through the set-up: eq. 9's left-hand side against the command), and writes ``DIR/tracking.json``
+(RMSE in translation, mm, and rotation, deg, overall and per axis; the paper reports < 1 mm and < 1 deg) and
+``DIR/tracking.png`` (tracked against commanded, and the errors, over time). ``calibrate-camera`` runs OpenCV's
+calibration on the board views of a folder and writes the intrinsics, distortion and RMS reprojection error as
+YAML for the tracker's ``camera_file``.
+
+Exit status: 0 done, 2 bad input (the message names the file, topic or reason).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+__all__ = ["main", "compare_tracking"]
+
+
+def _err(msg: str) -> int:
+    print(f"hexapod-track: error: {msg}", file=sys.stderr)
+    return 2
+
+
+def _sample_times_ns(stream) -> np.ndarray:
+    """Per-sample times of a Stream from each block's own stamp (ns)."""
+    out = []
+    for stamp, n in zip(stream.block_stamps_ns, stream.block_lengths):
+        out.append(stamp + np.round(np.arange(n) * 1e9 / stream.sample_rate).astype(np.int64))
+    return np.concatenate(out) if out else np.zeros(0, dtype=np.int64)
+
+
+def compare_tracking(rec, setup, topic: str) -> dict:
+    """Tracked against commanded platform poses of a :class:`hexapod_ros.io.bags.Recording` (see the module
+    docstring); only the tracked samples within the setpoint stream's span are compared."""
+    from hexapod_ros.core.tracking import commanded_platform_pose, matrix_to_pose, pose_errors, pose_to_matrix
+    from hexapod_ros.io.bags import SETPOINT_TOPIC
+    if topic not in rec.streams:
+        raise ValueError(f"no {topic} in the bag (recorded topics: {sorted(rec.streams)})")
+    tr, sp = rec.streams[topic], rec.streams.get(SETPOINT_TOPIC)
+    if sp is None or sp.data.shape[0] == 0:
+        raise ValueError(f"no {SETPOINT_TOPIC} samples in the bag: nothing was commanded")
+    t_tr, t_sp = _sample_times_ns(tr), _sample_times_ns(sp)
+    inside = (t_tr >= t_sp[0]) & (t_tr <= t_sp[-1])
+    if not inside.any():
+        raise ValueError(f"none of the {t_tr.size} tracked poses falls within the commanded motion's span")
+    t = t_tr[inside]
+    cmd = np.stack([np.interp(t, t_sp, sp.data[:, c]) for c in range(6)], axis=1)
+    et, er, tracked, commanded = [], [], [], []
+    for x_t, x_c in zip(tr.data[inside], cmd):
+        T = pose_to_matrix(x_t)
+        C = commanded_platform_pose(setup.platform_home_in_base, setup.motion_datum_in_platform, x_c)
+        dt, dr = pose_errors(T, C)
+        et.append(dt)
+        er.append(dr)
+        tracked.append(x_t)
+        commanded.append(matrix_to_pose(C))
+    et = np.array(et) * 1e3
+    er = np.array(er)
+    return {"topic": topic, "samples": int(t.size), "t_s": ((t - t[0]) * 1e-9).tolist(),
+            "rmse_translation_mm": float(np.sqrt(np.mean(np.sum(et ** 2, axis=1)))),
+            "rmse_rotation_deg": float(np.sqrt(np.mean(er ** 2))),
+            "rmse_per_axis_mm": np.sqrt(np.mean(et ** 2, axis=0)).tolist(),
+            "max_translation_mm": float(np.max(np.linalg.norm(et, axis=1))), "max_rotation_deg": float(er.max()),
+            "tracked": np.array(tracked).tolist(), "commanded": np.array(commanded).tolist()}
+
+
+def _plot(path, doc: dict) -> None:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    fig = Figure(figsize=(12, 8), dpi=100, layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(3, 2, sharex=True).T.ravel()
+    t = np.array(doc["t_s"])
+    tr, cm = np.array(doc["tracked"]), np.array(doc["commanded"])
+    names = ("x (mm)", "y (mm)", "z (mm)", "roll (deg)", "pitch (deg)", "yaw (deg)")
+    for c, ax in enumerate(axes):
+        k = 1e3 if c < 3 else np.degrees(1.0)
+        ax.plot(t, cm[:, c] * k, color="0.5", lw=1.2, label="commanded")
+        ax.plot(t, tr[:, c] * k, ".", color="tab:blue", ms=2, label="tracked")
+        ax.set_ylabel(names[c])
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(fontsize=8)
+    axes[2].set_xlabel("s")
+    axes[5].set_xlabel("s")
+    fig.suptitle(f"Camera tracking against the command: RMSE {doc['rmse_translation_mm']:.3f} mm, "
+                 f"{doc['rmse_rotation_deg']:.4f} deg over {doc['samples']} frames")
+    fig.savefig(path)
+
+
+def cmd_report(args) -> int:
+    from hexapod_ros.io.bags import SETPOINT_TOPIC, read_bag
+    from hexapod_ros.io.setup import load_setup, parse_setup
+    rec = read_bag(args.bag, require=(SETPOINT_TOPIC,))
+    if args.setup:
+        setup = load_setup(args.setup)
+    elif rec.setup_text:
+        setup = parse_setup(rec.setup_text, f"{args.bag}: /hexapod/setup")
+    else:
+        return _err(f"{args.bag}: no /hexapod/setup; give --setup")
+    doc = compare_tracking(rec, setup, args.topic)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "tracking.json").write_text(json.dumps(doc, indent=1) + "\n")
+    _plot(out / "tracking.png", doc)
+    print(f"{doc['samples']} tracked poses: RMSE {doc['rmse_translation_mm']:.3f} mm (x y z "
+          f"{', '.join(f'{v:.3f}' for v in doc['rmse_per_axis_mm'])}), {doc['rmse_rotation_deg']:.4f} deg; "
+          f"max {doc['max_translation_mm']:.3f} mm, {doc['max_rotation_deg']:.4f} deg")
+    print(f"wrote {out / 'tracking.json'} and {out / 'tracking.png'}")
+    return 0
+
+
+def cmd_calibrate(args) -> int:
+    import cv2
+    from hexapod_ros.core.tracking import BoardSpec, calibrate_camera
+    spec = BoardSpec(args.squares_x, args.squares_y, args.square, args.marker, args.dictionary)
+    files = sorted(Path(args.folder).glob(args.pattern))
+    if not files:
+        return _err(f"no {args.pattern} images in {args.folder}")
+    images = [cv2.imread(str(f), cv2.IMREAD_GRAYSCALE) for f in files]
+    bad = [str(f) for f, im in zip(files, images) if im is None]
+    if bad:
+        return _err(f"not images OpenCV can read: {', '.join(bad)}")
+    cam, rms, used = calibrate_camera(images, spec)
+    doc = cam.to_dict()
+    doc.update({"rms_reprojection_px": rms, "views": used, "board": spec.__dict__})
+    Path(args.out).write_text(yaml.safe_dump(doc, sort_keys=False))
+    print(f"{used} of {len(images)} views used: RMS reprojection error {rms:.3f} px; wrote {args.out}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="hexapod-track", description=__doc__.split("\n\n")[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("report", help="tracked against commanded platform poses of a bag")
+    r.add_argument("bag")
+    r.add_argument("--out", required=True)
+    r.add_argument("--setup")
+    r.add_argument("--topic", default="/camera_tracker/platform_pose")
+    r.set_defaults(func=cmd_report)
+    c = sub.add_parser("calibrate-camera", help="intrinsics and distortion from board views")
+    c.add_argument("folder")
+    c.add_argument("--out", required=True)
+    c.add_argument("--pattern", default="*.png")
+    c.add_argument("--squares-x", type=int, default=9)
+    c.add_argument("--squares-y", type=int, default=7)
+    c.add_argument("--square", type=float, default=0.030)
+    c.add_argument("--marker", type=float, default=0.022)
+    c.add_argument("--dictionary", default="DICT_5X5_100")
+    c.set_defaults(func=cmd_calibrate)
+    return ap
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    from hexapod_ros.config import ConfigError
+    from hexapod_ros.core.tracking import TrackingError
+    from hexapod_ros.io.bags import BagError
+    try:
+        return args.func(args)
+    except (ConfigError, BagError, TrackingError, ValueError, OSError) as exc:
+        return _err(str(exc))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
