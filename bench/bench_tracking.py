@@ -31,13 +31,13 @@ def main(argv=None) -> int:
     cam = Camera.basler_5mp_6mm((-0.12, 0.05, 0.0005, -0.0003, 0.0))
     rays = undistorted_rays(cam)
     rng = np.random.default_rng(11)
-    facing = np.eye(4)
-    facing[:3, :3] = np.array([[0.0, 0.0, -1.0], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
-    T_cam_in_base = pose_to_matrix([0.65, 0.0, 0.0, 0, 0, 0]) @ facing
-    T_board_in_platform = pose_to_matrix([0.05, -0.135, 0.105, 0, 0, 0]) @ facing
+    from hexapod_ros.nodes.camera_tracker import default_rig_geometry
+    rig = default_rig_geometry()  # config/handeye_fake.yaml
+    T_cam_in_base, T_board_in_platform = rig.T_cam_in_base, rig.T_board_in_platform
+    home = pose_to_matrix([0, 0, -1.0092, 0, 0, 0])  # the platform's home in base
     frames, truth = [], []
     for _ in range(a.frames):
-        T_pb = pose_to_matrix(np.concatenate([rng.uniform(-0.03, 0.03, 3), rng.uniform(-0.08, 0.08, 3)]))
+        T_pb = home @ pose_to_matrix(np.concatenate([rng.uniform(-0.03, 0.03, 3), rng.uniform(-0.08, 0.08, 3)]))
         T = invert(T_cam_in_base) @ T_pb @ T_board_in_platform
         frames.append(render_board(spec, cam, T, rays=rays, noise=3.0, rng=rng))
         truth.append(T)

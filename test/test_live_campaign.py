@@ -102,3 +102,21 @@ def test_the_runner_node_and_the_recorder_node_run_a_campaign_by_service(short_d
     ident, _ = identify_bag(bag)
     m = ident.total_mass[:, 0, 0]
     assert abs(m.mean() - 16.67) < 0.03 * 16.67, m
+
+
+def test_a_tracked_campaign_records_the_camera_and_reports_it(short_design, tmp_path, monkeypatch):
+    """hexapod-run --fake --track: the camera tracker on the synthetic camera runs beside the campaign, the recorder
+    keeps its poses, and the report compares them with the command (the fake platform moves 41.1 ms late)."""
+    from hexapod_ros.cli.run import main as run
+    from hexapod_ros.io.bags import read_bag
+    monkeypatch.setenv("ROS_DOMAIN_ID", "72")
+    bag = tmp_path / "tracked.bag"
+    assert run([str(short_design), "--bag", str(bag), "--fake", "--track", "--experiments", "0", "--quiet"]) == 0
+    rec = read_bag(bag)
+    poses = rec.streams["/camera_tracker/platform_pose"]
+    assert poses.data.shape[0] >= 40  # 5 frames/s over the 17 s experiment and the tare
+    doc = json.loads((tmp_path / "tracked.bag.tracking" / "tracking.json").read_text())
+    assert doc["samples"] >= 40
+    # the tracked platform follows the command to within the 41.1 ms lag of the fake controller: a few mm at most
+    assert 0.05 < doc["rmse_translation_mm"] < 5.0 and doc["rmse_rotation_deg"] < 0.5, doc["rmse_translation_mm"]
+    assert (tmp_path / "tracked.bag.tracking" / "tracking.png").read_bytes()[:4] == b"\x89PNG"

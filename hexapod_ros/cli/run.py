@@ -31,10 +31,22 @@ def _params(**kw):
     return [Parameter(k, value=v) for k, v in kw.items()]
 
 
-def fake_node_parameters(setup_file, fake_delay: float, noise_v: float, start_delay_s: float) -> list:
+TRACK_TOPICS = ["/camera_tracker/platform_pose", "/camera_tracker/pose_error"]
+
+
+def fake_node_parameters(setup_file, fake_delay: float, noise_v: float, start_delay_s: float,
+                         track: bool = False) -> list:
     """The fake hardware's nodes and their parameters, ``[(module, {name: value})]``: the Galil bridge on a fake
-    DMC-4080, the planner with the set-up, the DAQ on the fake fed by the twin, the load cell."""
-    return [
+    DMC-4080, the planner with the set-up, the DAQ on the fake fed by the twin, the load cell; with ``track`` the
+    camera tracker on the synthetic camera (1 MP at 5 frames/s, the platform following its command after the fake
+    controller's delay, calibrated with the fake rig's true placement)."""
+    from hexapod_ros.config import config_dir
+    tracker = [("camera_tracker", {"backend": "synthetic", "setup_file": str(setup_file), "rate_hz": 5.0,
+                                   "camera_file": str(config_dir() / "camera_fake_1mp.yaml"),
+                                   "handeye_file": str(config_dir() / "handeye_fake.yaml"),
+                                   "synthetic_handeye_file": str(config_dir() / "handeye_fake.yaml"),
+                                   "synthetic_delay_s": float(fake_delay)})] if track else []
+    return tracker + [
         ("galil_bridge", {"fake": True, "fake_motion_delay_s": float(fake_delay)}),
         ("planner", {"setup_file": str(setup_file), "pace_setpoints": True, "use_clearance": False,
                      "start_delay_s": float(start_delay_s)}),
@@ -44,7 +56,7 @@ def fake_node_parameters(setup_file, fake_delay: float, noise_v: float, start_de
     ]
 
 
-def spawn_fake_nodes(setup_file, fake_delay: float, noise_v: float, log_path) -> list:
+def spawn_fake_nodes(setup_file, fake_delay: float, noise_v: float, log_path, track: bool = False) -> list:
     """Start the fake hardware's nodes (:func:`fake_node_parameters`), one process each, as an operator would with
     ``ros2 run``; their output goes to ``log_path``. Returns the processes (stop them with :func:`stop_processes`).
     The planner's sample 0 is due 5 s after acceptance: a 202 s trajectory is a 19 MB message between processes,
@@ -52,7 +64,7 @@ def spawn_fake_nodes(setup_file, fake_delay: float, noise_v: float, log_path) ->
     38 ms late)."""
     import subprocess
     specs = [(module, [f"{k}:={str(v).lower() if isinstance(v, bool) else v}" for k, v in params.items()])
-             for module, params in fake_node_parameters(setup_file, fake_delay, noise_v, 5.0)]
+             for module, params in fake_node_parameters(setup_file, fake_delay, noise_v, 5.0, track)]
     log = open(log_path, "w")
     procs = []
     for module, params in specs:
@@ -89,6 +101,9 @@ def main(argv=None) -> int:
     ap.add_argument("--noise-v", type=float, default=2e-4, help="fake DAQ: gauge noise, V rms")
     ap.add_argument("--experiments", help="comma-separated experiment indices (default: all)")
     ap.add_argument("--identify", help="identify the bag into this directory at the end")
+    ap.add_argument("--track", action="store_true",
+                    help="record the camera tracker's poses (with --fake: start it on the synthetic camera) and "
+                         "write BAG.tracking/ (hexapod-track report) at the end")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
 
@@ -128,7 +143,7 @@ def main(argv=None) -> int:
     procs = []
     if args.fake and not args.fake_in_process:
         log_path = Path(str(args.bag).rstrip("/") + ".nodes.log")
-        procs = spawn_fake_nodes(setup_file, args.fake_delay, args.noise_v, log_path)
+        procs = spawn_fake_nodes(setup_file, args.fake_delay, args.noise_v, log_path, args.track)
         say(f"started {len(procs)} fake hardware nodes, one process each (pids "
             f"{' '.join(str(p.pid) for p in procs)}; their logs in {log_path})")
     rclpy.init()
@@ -140,12 +155,13 @@ def main(argv=None) -> int:
             from hexapod_ros.nodes.galil_bridge import GalilBridgeNode
             from hexapod_ros.nodes.loadcell import LoadcellNode
             from hexapod_ros.nodes.planner import PlannerNode
+            from hexapod_ros.nodes.camera_tracker import CameraTrackerNode
             classes = {"galil_bridge": GalilBridgeNode, "planner": PlannerNode, "daq": DaqNode,
-                       "loadcell": LoadcellNode}
-            for module, params in fake_node_parameters(setup_file, args.fake_delay, args.noise_v, 0.5):
+                       "loadcell": LoadcellNode, "camera_tracker": CameraTrackerNode}
+            for module, params in fake_node_parameters(setup_file, args.fake_delay, args.noise_v, 0.5, args.track):
                 nodes.append(classes[module](parameter_overrides=_params(**params)))
-        recorder = RecorderNode(parameter_overrides=_params(bag=str(args.bag),
-                                                            topics=["/hexapod/actuator_feedback"]))
+        recorder = RecorderNode(parameter_overrides=_params(
+            bag=str(args.bag), topics=["/hexapod/actuator_feedback"] + (TRACK_TOPICS if args.track else [])))
         runner = CampaignRunner()
         nodes += [recorder, runner]
         ex = MultiThreadedExecutor(num_threads=6)
@@ -185,6 +201,9 @@ def main(argv=None) -> int:
             n.destroy_node()
         rclpy.try_shutdown()
         stop_processes(procs)
+    if status == 0 and args.track:
+        from hexapod_ros.cli.track import main as track
+        status = track(["report", str(args.bag), "--out", str(args.bag).rstrip("/") + ".tracking"])
     if status == 0 and args.identify:
         from hexapod_ros.cli.sysid import main as sysid
         return sysid(["identify", str(args.bag), "--out", args.identify] + (["--quiet"] if args.quiet else []))

@@ -41,7 +41,7 @@ from std_srvs.srv import Trigger
 
 from hexapod_ros.core.tracking import (BoardSpec, Camera, HandEye, TrackingError, commanded_platform_pose,
                                        detect_board, eye_to_hand, invert, matrix_to_pose, platform_pose,
-                                       pose_errors, pose_to_matrix)
+                                       pose_errors)
 from hexapod_ros.nodes.common import (POSE_CHANNELS, POSE_UNITS, ParameterError, SampleBlockError, declare_parameters,
                                       diagnostic_status, make_sample_block, parse_sample_block, run_node, stamp_at,
                                       stream_qos)
@@ -69,11 +69,9 @@ PARAMETERS = {
 
 
 def default_rig_geometry() -> HandEye:
-    """[chosen] The camera 0.6 m from the platform's +x side, looking back at a board on that side."""
-    facing = np.eye(4)
-    facing[:3, :3] = np.array([[0.0, 0.0, -1.0], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
-    return HandEye(pose_to_matrix([0.65, 0.0, -1.0092, 0, 0, 0]) @ facing,
-                   pose_to_matrix([0.05, -0.135, 0.105, 0, 0, 0]) @ facing, 0.0, 0.0, 0, "default geometry")
+    """The fake rig's camera and board placement, ``config/handeye_fake.yaml`` [chosen]."""
+    from hexapod_ros.config import config_dir
+    return load_handeye_file(config_dir() / "handeye_fake.yaml")
 
 
 def load_camera_file(path) -> Camera:
