@@ -7,7 +7,7 @@
 # capytaine's added mass). Last, the same dry campaign through the live node graph on fake hardware, the nodes in
 # separate processes on loopback DDS (about 8 minutes: the two 202 s experiments run in real time), identified.
 # Part E: the paper's debugging episode (a hidden delay and a damaged gauge) diagnosed and corrected, and the live
-# campaign's bag diagnosed.
+# campaign's bag diagnosed. Part F: a short experiment tracked by the camera tracker on the synthetic camera.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
@@ -79,6 +79,13 @@ echo "   on a fake DMC-4080 (41.1 ms from trigger to motion), DAQ on a fake NI 9
 rm -rf "$OUT/siso_live.bag" "$OUT/siso_live_id"
 hexapod-run "$OUT/siso_surge/design.json" --bag "$OUT/siso_live.bag" --fake --identify "$OUT/siso_live_id"
 echo "   truth: 16.67 kg; the delay is the fake controller's 41.1 ms plus its servo's lag"
+
+echo
+echo "== Camera tracking beside a campaign (Part F): a short surge experiment through the graph, the camera tracker on"
+echo "   the synthetic camera (ChArUco board, eye-to-hand calibrated), tracked against commanded"
+hexapod-multisine design config/multisine_siso_surge.yaml --out "$OUT/short_surge" --resolution 0.2 --periods 3 --setup "$SETUP" --no-clearance --quiet >/dev/null
+rm -rf "$OUT/tracked.bag" "$OUT/tracked.bag.tracking"
+hexapod-run "$OUT/short_surge/design.json" --bag "$OUT/tracked.bag" --fake --track --experiments 0 --quiet
 
 echo
 echo "== What the simulation gets wrong about the live campaign (Part E): the fake controller's delay and servo"
