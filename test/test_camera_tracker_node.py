@@ -167,8 +167,12 @@ def test_bad_parameters_are_named(files):
             CameraTrackerNode(context=ctx, parameter_overrides=[Parameter("backend", value="synthetic")])
         with pytest.raises(ParameterError, match="board parameters"):
             CameraTrackerNode(context=ctx, parameter_overrides=[Parameter("marker_m", value=0.05)])
-        with pytest.raises(ParameterError, match="'backend' folder"):
+        with pytest.raises(ParameterError, match="'camera_file'"):
             CameraTrackerNode(context=ctx, parameter_overrides=[Parameter("backend", value="folder"),
-                                                                Parameter("source", value=str(tmp_path / "none"))])
+                                                                Parameter("source", value=str(tmp_path))])
+        with pytest.raises(ParameterError, match="'backend' folder"):
+            CameraTrackerNode(context=ctx, parameter_overrides=[
+                Parameter("backend", value="folder"), Parameter("source", value=str(tmp_path / "none")),
+                Parameter("camera_file", value=str(tmp_path / "camera.yaml"))])
     finally:
         rclpy.try_shutdown(context=ctx)

@@ -122,9 +122,10 @@ class CameraTrackerNode(Node):
         self._index = {"board": 0, "platform": 0, "error": 0}  # first_index of each stream (poses published)
         self._stats = {"frames": 0, "poses": 0, "rejected": 0, "last_reason": ""}
         self._err_window: deque = deque(maxlen=300)  # (translation^2 mm^2, rotation^2 deg^2) of the last frames
+        if self.camera is None and p["backend"] != "synthetic":
+            raise ParameterError("parameter 'camera_file': the camera's intrinsics are needed (hexapod-track "
+                                 "calibrate-camera writes them)")
         self.backend = self._open_backend()
-        if self.camera is None:
-            raise ParameterError("parameter 'camera_file': the camera's intrinsics are needed (calibrate it first)")
         self._pose_pub = self.create_publisher(PoseStamped, "~/pose", 10)
         self._pp_pub = self.create_publisher(SampleBlock, "~/platform_pose", stream_qos(100))
         self._err_pub = self.create_publisher(SampleBlock, "~/pose_error", stream_qos(100))
