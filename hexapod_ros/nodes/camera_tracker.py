@@ -122,6 +122,9 @@ class CameraTrackerNode(Node):
         self._index = {"board": 0, "platform": 0, "error": 0}  # first_index of each stream (poses published)
         self._stats = {"frames": 0, "poses": 0, "rejected": 0, "last_reason": ""}
         self._err_window: deque = deque(maxlen=300)  # (translation^2 mm^2, rotation^2 deg^2) of the last frames
+        if p["backend"] not in ("opencv", "folder", "pylon", "synthetic"):
+            raise ParameterError(f"parameter 'backend': expected opencv, folder, pylon or synthetic, got "
+                                 f"{p['backend']!r}")
         if self.camera is None and p["backend"] != "synthetic":
             raise ParameterError("parameter 'camera_file': the camera's intrinsics are needed (hexapod-track "
                                  "calibrate-camera writes them)")
