@@ -7,6 +7,7 @@ import time
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("ROS_DOMAIN_ID", "62")
+DOMAIN = 62
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
@@ -44,7 +45,8 @@ def bag(tmp_path_factory):
 class Rig:
     def __init__(self, **params):
         self.ctx = rclpy.context.Context()
-        rclpy.init(context=self.ctx)
+        # its own domain, whatever the environment says: a replay must not meet another graph's streams
+        rclpy.init(context=self.ctx, domain_id=DOMAIN)
         params.setdefault("diagnostics_period_s", 0.1)
         self.node = SysidNode(context=self.ctx, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
         self.client = rclpy.create_node("sysid_test_client", context=self.ctx)
@@ -113,7 +115,8 @@ def test_live_mode_identifies_what_a_replay_publishes(bag, tmp_path):
             Parameter("bag", value=str(bag)), Parameter("rate", value=10.0), Parameter("wait_subscribers_s", value=5.0)])
         stats = replay.play()
         assert stats.published > 0
-        time.sleep(1.0)
+        # everything published has arrived (a loaded machine takes longer than the replay's 10x pace)
+        assert wait_for(lambda: len(rig.node._live) >= stats.published, 60.0), (len(rig.node._live), stats.published)
         res = rig.call(bag="live", out_dir=str(tmp_path / "live"), delay="auto")
         assert res.success, res.message
         doc = json.loads(res.result_json)
