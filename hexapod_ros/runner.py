@@ -189,7 +189,11 @@ class CampaignRunner(Node):
         late_ms = (int(s.get("stamp_ns", out.trigger_ns)) - out.trigger_ns) * 1e-6
         # a late release is a delay of this experiment's motion behind its recorded command (the contract leaves
         # it in the data, for the identification and the diagnosis): say it
-        progress(f"{eid}: trigger raised {late_ms:.1f} ms after sample 0 was due")
+        timing = ""
+        if s.get("arrived_before_due_s") is not None:
+            timing = (f" (the trajectory reached the bridge {s['arrived_before_due_s']:.2f} s and was checked "
+                      f"{s.get('checked_before_due_s', float('nan')):.2f} s before it was due)")
+        progress(f"{eid}: trigger raised {late_ms:.1f} ms after sample 0 was due{timing}")
         s = self._wait_status(tid, ("done", "aborted"), res.duration_s + 30.0)
         out.end_ns = max(now(), out.trigger_ns + int(res.duration_s * 1e9))
         if s is None or s["event"] != "done":

@@ -106,6 +106,7 @@ class GalilBridgeNode(Node):
                        "limits": ""}
         self._queue: queue.Queue = queue.Queue()
         self._seen: set = set()
+        self._arrived: dict = {}  # trajectory_id -> ROS time it arrived (ns)
         self._fb_index = 0
         self._truth_index = 0
         self._truth_since = None
@@ -142,6 +143,7 @@ class GalilBridgeNode(Node):
         if msg.trajectory_id in self._seen:
             return  # a latched re-delivery
         self._seen.add(msg.trajectory_id)
+        self._arrived[msg.trajectory_id] = self.get_clock().now().nanoseconds
         self._queue.put(msg)
 
     def _status(self, tid: str, event: str, **extra):
@@ -202,8 +204,15 @@ class GalilBridgeNode(Node):
             except TrajectoryRejected as exc:
                 self._status(tid, "refused", message=str(exc))
                 return
+            ready_ns = self.get_clock().now().nanoseconds  # checked; the pre-load starts
+
             def released(t_mono):
-                self._status(tid, "triggered", stamp_ns=int(t_mono * 1e9) + self._offset_ns, due_ns=due_ns)
+                # when the trajectory arrived and when its check ended, before the due time: a late release says
+                # which step ate the start delay
+                arrived = self._arrived.pop(tid, None)
+                self._status(tid, "triggered", stamp_ns=int(t_mono * 1e9) + self._offset_ns, due_ns=due_ns,
+                             arrived_before_due_s=None if arrived is None else (due_ns - arrived) * 1e-9,
+                             checked_before_due_s=(due_ns - ready_ns) * 1e-9)
             # pre-load the (paused) buffer now, release it when sample 0 is due
             rep = self.streamer.run(seg, on_release=released, release_at=(due_ns - self._offset_ns) * 1e-9)
             self._status(tid, "done", segments=rep.segments, min_queued=rep.min_queued, underruns=rep.underruns)
