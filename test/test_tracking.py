@@ -171,3 +171,78 @@ def test_board_spec_is_validated():
         BoardSpec(marker_m=0.03)
     with pytest.raises(ValueError, match="unknown ArUco dictionary"):
         BoardSpec(dictionary="DICT_9X9_1")
+
+
+def test_folder_and_video_backends_and_the_calibration_command(tmp_path):
+    """Rendered views written as PNG files and as a video: the folder backend, OpenCV's VideoCapture backend and
+    hexapod-track calibrate-camera read them as a real camera's would be."""
+    import yaml
+    from hexapod_ros.cli.track import main as track
+    from hexapod_ros.hardware.camera import CameraError, FolderCamera, OpenCVCamera
+    cam = Camera(np.array([[900.0, 0, 639.5], [0, 900.0, 511.5], [0, 0, 1]]), np.array(DIST), (1280, 1024))
+    rays = undistorted_rays(cam)
+    rng = np.random.default_rng(6)
+    poses = [pose_to_matrix([-0.135 + rng.uniform(-0.08, 0.08), -0.105 + rng.uniform(-0.06, 0.06),
+                             rng.uniform(0.45, 0.7), rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5),
+                             rng.uniform(-0.3, 0.3)]) for _ in range(10)]
+    views = [render_board(SPEC, cam, T, rays=rays, rng=rng) for T in poses]
+    folder = tmp_path / "views"
+    folder.mkdir()
+    for k, v in enumerate(views):
+        cv2.imwrite(str(folder / f"view_{k:02d}.png"), v)
+    fc = FolderCamera(folder)
+    _, first = fc.grab()
+    assert np.array_equal(first, views[0])
+    assert track(["calibrate-camera", str(folder), "--out", str(tmp_path / "camera.yaml")]) == 0
+    doc = yaml.safe_load((tmp_path / "camera.yaml").read_text())
+    assert doc["views"] >= 8 and doc["rms_reprojection_px"] < 0.3
+    np.testing.assert_allclose(np.array(doc["K"])[0, 0], 900.0, rtol=0.01)
+    video = tmp_path / "views.avi"
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, cam.size, isColor=False)
+    for v in views[:3]:
+        w.write(v)
+    w.release()
+    oc = OpenCVCamera(str(video))
+    _, frame = oc.grab()
+    oc.close()
+    bp = detect_board(frame, SPEC, cam)
+    assert bp.ok, bp.reason  # through a lossy codec, still a pose
+    with pytest.raises(CameraError, match="no \\*.png images"):
+        FolderCamera(tmp_path / "empty")
+    assert track(["calibrate-camera", str(tmp_path / "empty"), "--out", str(tmp_path / "x.yaml")]) == 2
+
+
+def test_the_tracking_report_compares_tracked_with_commanded(tmp_path, capsys):
+    """A bag with a commanded surge and tracked poses 1 mm off in y: the report says 1 mm; no tracked poses: an
+    error naming the topic."""
+    import json
+    from hexapod_ros.cli.track import main as track
+    from hexapod_ros.config import config_dir
+    from hexapod_ros.core.tracking import commanded_platform_pose, matrix_to_pose
+    from hexapod_ros.io import bags
+    from hexapod_ros.io.setup import load_setup
+    setup = load_setup(config_dir() / "setup_dry_cylinder.yaml")
+    t = np.arange(2000) / 1000.0
+    sp = np.zeros((t.size, 6))
+    sp[:, 0] = 0.01 * np.sin(2 * np.pi * t)
+    t_cam = np.arange(1, 40) / 20.0  # 20 frames/s, within the command
+    cmd = np.stack([np.interp(t_cam, t, sp[:, c]) for c in range(6)], axis=1)
+    tracked = np.array([matrix_to_pose(commanded_platform_pose(setup.platform_home_in_base,
+                                                               setup.motion_datum_in_platform, x)) for x in cmd])
+    tracked[:, 1] += 0.001
+    t0 = 1_767_225_600 * 1_000_000_000
+    for name, with_track in (("ok", True), ("none", False)):
+        with bags.BagWriter(tmp_path / name) as w:
+            w.write_setup(setup.text, t0 - 10**9)
+            w.write_blocks(bags.SETPOINT_TOPIC, t0, 1000.0, bags.SETPOINT_CHANNELS, bags.SETPOINT_UNITS, "base", sp)
+            if with_track:
+                for k, (tc, x) in enumerate(zip(t_cam, tracked)):
+                    w.write_block("/camera_tracker/platform_pose", t0 + int(round(tc * 1e9)), 20.0,
+                                  bags.SETPOINT_CHANNELS, bags.SETPOINT_UNITS, "base", k, x[None])
+    assert track(["report", str(tmp_path / "ok"), "--out", str(tmp_path / "rep")]) == 0
+    doc = json.loads((tmp_path / "rep" / "tracking.json").read_text())
+    assert doc["samples"] == t_cam.size
+    assert doc["rmse_translation_mm"] == pytest.approx(1.0, abs=0.01) and doc["rmse_rotation_deg"] < 1e-6
+    assert (tmp_path / "rep" / "tracking.png").read_bytes()[:4] == b"\x89PNG"
+    assert track(["report", str(tmp_path / "none"), "--out", str(tmp_path / "rep2")]) == 2
+    assert "no /camera_tracker/platform_pose in the bag" in capsys.readouterr().err
