@@ -45,27 +45,10 @@ print(json.dumps({"import_s": t_import, "total_s": total, "selection_s": ident_a
 
 
 def make_bag(path: Path) -> None:
-    from hexapod_ros.campaign import simulate_campaign
-    from hexapod_ros.config import config_dir
-    from hexapod_ros.core.multisine import MultisineSpec, design_multisine
-    from hexapod_ros.core.twin import TwinModel
-    from hexapod_ros.io.setup import load_setup
-    setup = load_setup(config_dir() / "setup_dry_cylinder.yaml")
-    dofs = ("x", "y", "z", "roll", "pitch", "yaw")
-    spec = MultisineSpec(dofs=dofs, spectrum="flat_acceleration", realizations=2, periods=10, seed=7,
-                         peak={d: (0.005 if d in "xyz" else 0.02) for d in dofs})
-    design = design_multisine(spec, optimise=False)
-    model = TwinModel.from_setup(setup, noise_std=np.array([0.5] * 3 + [0.05] * 3), delay_s=0.0411,
-                                 loadcell_coupling=(-5e-4, -5e-4))
-    tmp = path.with_name(path.name + ".tmp")
-    if tmp.exists():
-        import shutil
-        shutil.rmtree(tmp)
-    t0 = time.perf_counter()
-    simulate_campaign(design, setup.text, model, tmp, seed=13,
-                      progress=lambda n, tot: print(f"  simulated {n}/{tot} ({time.perf_counter() - t0:.0f} s)",
-                                                    file=sys.stderr, flush=True))
-    tmp.rename(path)
+    """bench_sysid.py's campaign with a fx / fy load coupling of -5e-4 1/N hidden in it too."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from bench_sysid import make_bag as make_campaign
+    make_campaign(path, seed=13, loadcell_coupling=(-5e-4, -5e-4))
 
 
 def main(argv=None) -> int:

@@ -49,7 +49,9 @@ print(json.dumps({"import_s": t_import, "read_s": t_read, "estimate_s": t_est,
 """
 
 
-def make_bag(path: Path) -> None:
+def make_bag(path: Path, *, seed: int = 11, **effects) -> None:
+    """Simulate the benchmark's MIMO campaign into ``path`` (once): the dry cylinder with noise, a 41.1 ms delay
+    and any further twin ``effects`` (bench_diagnose.py hides a load coupling in it)."""
     from hexapod_ros.campaign import simulate_campaign
     from hexapod_ros.config import config_dir
     from hexapod_ros.core.multisine import MultisineSpec, design_multisine
@@ -60,13 +62,13 @@ def make_bag(path: Path) -> None:
     spec = MultisineSpec(dofs=dofs, spectrum="flat_acceleration", realizations=2, periods=10, seed=7,
                          peak={d: (0.005 if d in "xyz" else 0.02) for d in dofs})
     design = design_multisine(spec, optimise=False)  # the phases do not matter to the identification's speed
-    model = TwinModel.from_setup(setup, noise_std=np.array([0.5] * 3 + [0.05] * 3), delay_s=0.0411)
+    model = TwinModel.from_setup(setup, noise_std=np.array([0.5] * 3 + [0.05] * 3), delay_s=0.0411, **effects)
     tmp = path.with_name(path.name + ".tmp")
     if tmp.exists():
         import shutil
         shutil.rmtree(tmp)
     t0 = time.perf_counter()
-    simulate_campaign(design, setup.text, model, tmp, seed=11,
+    simulate_campaign(design, setup.text, model, tmp, seed=seed,
                       progress=lambda n, tot: print(f"  simulated {n}/{tot} ({time.perf_counter() - t0:.0f} s)",
                                                     file=sys.stderr, flush=True))
     tmp.rename(path)

@@ -30,7 +30,7 @@ from hexapod_ros.config import ConfigError
 from hexapod_ros.core import diagnosis as core
 from hexapod_ros.core.loadcell import wrench_transform_matrix
 from hexapod_ros.core.twin import PeriodicCommand, TwinModel, untared_rest_reading
-from hexapod_ros.identification import (ExperimentData, IdentificationError, align_experiment, experiment_data)
+from hexapod_ros.identification import ExperimentData, IdentificationError, align_experiment, read_experiments
 
 __all__ = ["experiment_periods", "diagnose_bag", "diagnosis_json", "load_model_file", "write_model_file",
            "correct_wrench", "corrected_inputs", "MODEL_KIND"]
@@ -49,22 +49,6 @@ def experiment_periods(ex: ExperimentData, warnings: list) -> core.PeriodData:
     return core.period_data(ex.experiment_id, command, W, t0, al.dofs, al.lines)
 
 
-def _read_bag(path, setup=None):
-    from hexapod_ros.io.bags import read_bag, segment_experiments
-    from hexapod_ros.io.setup import parse_setup
-    rec = read_bag(path)
-    warnings = list(rec.warnings)
-    if setup is None:
-        if not rec.setup_text:
-            raise IdentificationError(f"{path}: no /hexapod/setup message; give the set-up YAML (--setup)")
-        setup = parse_setup(rec.setup_text, f"{path}: /hexapod/setup")
-    records = segment_experiments(rec, warnings)
-    if not records:
-        raise IdentificationError(f"{path}: no finished experiment (START, TRIGGER, END) in the bag"
-                                  + (f": {'; '.join(warnings)}" if warnings else ""))
-    return [experiment_data(r) for r in records], setup, warnings
-
-
 def base_model(setup, hydro=None) -> TwinModel:
     """The twin of the recorded set-up, as the simulation would build it (capytaine for a wet body)."""
     from hexapod_ros.core import hydro as hydro_mod
@@ -77,7 +61,7 @@ def base_model(setup, hydro=None) -> TwinModel:
 
 def diagnose_bag(path, *, setup=None, hydro=None, candidates=None, min_gain: float = 0.01, progress=None):
     """Read ``path`` and diagnose it: returns ``(Diagnosis, data, setup, warnings, experiments)``."""
-    experiments, setup, warnings = _read_bag(path, setup)
+    experiments, setup, warnings = read_experiments(path, setup)
     data = []
     for ex in experiments:
         try:

@@ -25,7 +25,7 @@ from hexapod_ros.core.lpm import LpmError, average_realizations, frm_realization
 from hexapod_ros.core.matrices import damping, estimate_delay, frm_from_dynamic_mass, remove_delay, total_mass
 
 __all__ = ["IdentificationError", "ExperimentData", "Identification", "identify", "identify_bag",
-           "identification_json"]
+           "read_experiments", "identification_json"]
 
 
 class IdentificationError(ValueError):
@@ -454,12 +454,9 @@ def experiment_data(record) -> ExperimentData:
                           record.wrench.sample_rate, t_w, w, msp if msp.any() else None, mw if mw.any() else None)
 
 
-def identify_bag(path, *, setup=None, progress=None, model_effects=None, **options):
-    """Read a contract bag and identify it: returns ``(Identification, setup)``.
-
-    ``setup`` (a parsed :class:`hexapod_ros.io.setup.Setup`) overrides the bag's ``/hexapod/setup``.
-    ``model_effects`` (a model file's ``effects``, :func:`hexapod_ros.diagnosis.load_model_file`) corrects the
-    data first (:func:`hexapod_ros.diagnosis.corrected_inputs`); its delay replaces ``delay``."""
+def read_experiments(path, setup=None):
+    """A contract bag's finished experiments: ``(ExperimentData list, setup, recording warnings)``; ``setup``
+    overrides the bag's ``/hexapod/setup``. Raises :class:`IdentificationError` without a set-up or an experiment."""
     from hexapod_ros.io.bags import read_bag, segment_experiments
     from hexapod_ros.io.setup import parse_setup
     rec = read_bag(path)
@@ -472,7 +469,16 @@ def identify_bag(path, *, setup=None, progress=None, model_effects=None, **optio
     if not records:
         raise IdentificationError(f"{path}: no finished experiment (START, TRIGGER, END) in the bag"
                                   + (f": {'; '.join(warnings)}" if warnings else ""))
-    experiments = [experiment_data(r) for r in records]
+    return [experiment_data(r) for r in records], setup, warnings
+
+
+def identify_bag(path, *, setup=None, progress=None, model_effects=None, **options):
+    """Read a contract bag and identify it: returns ``(Identification, setup)``.
+
+    ``setup`` (a parsed :class:`hexapod_ros.io.setup.Setup`) overrides the bag's ``/hexapod/setup``.
+    ``model_effects`` (a model file's ``effects``, :func:`hexapod_ros.diagnosis.load_model_file`) corrects the
+    data first (:func:`hexapod_ros.diagnosis.corrected_inputs`); its delay replaces ``delay``."""
+    experiments, setup, warnings = read_experiments(path, setup)
     if model_effects:
         from hexapod_ros.diagnosis import corrected_inputs
         experiments, setup, extra = corrected_inputs(experiments, setup, model_effects)

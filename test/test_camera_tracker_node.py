@@ -19,7 +19,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
 from hexapod_ros.config import config_dir  # noqa: E402
-from hexapod_ros.core.tracking import Camera, HandEye, matrix_to_pose, pose_to_matrix, rotation_angle_deg  # noqa: E402
+from hexapod_ros.core.tracking import Camera, HandEye, matrix_to_pose, rotation_angle_deg  # noqa: E402
 from hexapod_ros.io.setup import load_setup  # noqa: E402
 from hexapod_ros.nodes.camera_tracker import CameraTrackerNode, commanded_platform_in_base, default_rig_geometry  # noqa: E402
 from hexapod_ros.nodes.common import POSE_CHANNELS, POSE_UNITS, make_sample_block, parse_sample_block, stamp_at, stream_qos  # noqa: E402

@@ -3,7 +3,6 @@ import gc
 import json
 import os
 import threading
-import time
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("ROS_DOMAIN_ID", "62")

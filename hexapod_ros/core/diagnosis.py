@@ -39,7 +39,7 @@ from scipy import optimize
 
 from hexapod_ros.core.twin import PeriodicCommand, TwinModel, simulate_period, untared_rest_reading
 
-__all__ = ["simulate_data", "PeriodData", "period_data", "Effect", "CATALOGUE", "PREFERENCE", "Finding", "Diagnosis", "diagnose",
+__all__ = ["simulate_data", "line_ratio", "PeriodData", "period_data", "Effect", "CATALOGUE", "PREFERENCE", "Finding", "Diagnosis", "diagnose",
            "residual_rel", "analyse", "effects_to_model", "model_effects_dict", "CHANNELS"]
 
 CHANNELS = ("fx", "fy", "fz", "tx", "ty", "tz")
@@ -321,9 +321,6 @@ def _determinable(effect: Effect, base: TwinModel, data: list, terms: list) -> n
         mask = np.array([x in moving for x in DOFS[:3]])
     elif effect.name == "trigger_jitter":
         mask[0] = False  # the first experiment's delay is the common one
-    elif effect.name == "datum_offset":
-        # an offset along an axis shows through the moments of forces across it: needs some force or rotation
-        mask = np.ones(3, dtype=bool)
     return mask
 
 
@@ -542,7 +539,7 @@ def diagnose(base: TwinModel, data: list, *, candidates=None, min_gain: float = 
 
 
 # --------------------------------------------------------------------------------------------------- analysis
-def _line_ratio(model: TwinModel, d: PeriodData):
+def line_ratio(model: TwinModel, d: PeriodData):
     """(lines, ratio (L, 6) complex measured / simulated, weight (L, 6)) at the experiment's excited lines."""
     s = simulate_data(model, d)
     M = np.fft.rfft(d.mean, axis=0) / d.mean.shape[0]
@@ -560,7 +557,7 @@ def phase_slope(model: TwinModel, data: list):
     mean ratio magnitude), weighted by the simulated amplitude over the noise; NaN where no line is informative."""
     f_all, ph_all, w_all, mag_all = [], [], [], []
     for d in data:
-        k, R, w = _line_ratio(model, d)
+        k, R, w = line_ratio(model, d)
         f_all.append(np.repeat((k / d.command.period_s)[:, None], 6, axis=1))
         ph_all.append(np.angle(R))
         w_all.append(np.where(w > 10, w, 0.0))

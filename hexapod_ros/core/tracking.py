@@ -24,6 +24,10 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+# the paper's pose <-> 4 x 4 transform (eq. 5), as the kinematics has them
+from hexapod_ros.core.kinematics import matrix_to_pose
+from hexapod_ros.core.kinematics import pose_matrix as pose_to_matrix
+
 __all__ = ["BoardSpec", "Camera", "BoardPose", "TrackingError", "detect_board", "image_quality",
            "calibrate_camera", "eye_to_hand", "platform_pose", "pose_to_matrix", "matrix_to_pose", "invert",
            "rotation_angle_deg", "HandEye", "commanded_platform_pose", "pose_errors"]
@@ -211,25 +215,6 @@ def calibrate_camera(images, spec: BoardSpec, image_size=None, *, min_views: int
                             "needed (views from several angles and distances)")
     rms, K, dist, _, _ = cv2.calibrateCamera(objs, imgs, size, None, None)
     return Camera(K, dist.ravel()[:5], size), float(rms), len(objs)
-
-
-def pose_to_matrix(pose) -> np.ndarray:
-    """[x y z roll pitch yaw] (R = Rz Ry Rx, the paper's eq. 5) -> 4 x 4."""
-    from hexapod_ros.core.kinematics import rotation_matrix
-    p = np.asarray(pose, dtype=float)
-    T = np.eye(4)
-    T[:3, :3] = rotation_matrix(p[3:])
-    T[:3, 3] = p[:3]
-    return T
-
-
-def matrix_to_pose(T: np.ndarray) -> np.ndarray:
-    """4 x 4 -> [x y z roll pitch yaw] (R = Rz Ry Rx)."""
-    R = T[:3, :3]
-    pitch = np.arcsin(np.clip(-R[2, 0], -1.0, 1.0))
-    roll = np.arctan2(R[2, 1], R[2, 2])
-    yaw = np.arctan2(R[1, 0], R[0, 0])
-    return np.array([T[0, 3], T[1, 3], T[2, 3], roll, pitch, yaw])
 
 
 def invert(T: np.ndarray) -> np.ndarray:

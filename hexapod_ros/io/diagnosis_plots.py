@@ -15,7 +15,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from hexapod_ros.core.diagnosis import CHANNELS, simulate_data
+from hexapod_ros.core.diagnosis import CHANNELS, line_ratio, simulate_data
 
 __all__ = ["plot_residual_spectra", "plot_line_ratios"]
 _UNITS = ("N", "N", "N", "N m", "N m", "N m")
@@ -73,17 +73,13 @@ def plot_residual_spectra(path, base, extended, data, title: str = "") -> Path:
 
 
 def _ratios(model, data):
+    """(f, measured / simulated, simulated amplitude over noise) at every experiment's lines, stacked."""
     f, R, W = [], [], []
     for d in data:
-        s = simulate_data(model, d)
-        M = np.fft.rfft(d.mean, axis=0) / d.t.size
-        S = np.fft.rfft(s, axis=0) / d.t.size
-        k = d.lines
-        noise = np.sqrt(d.var_fit / d.t_fit.size)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            R.append(M[k] / S[k])
-        W.append(np.abs(S[k]) / noise[None, :])
+        k, r, w = line_ratio(model, d)
         f.append(k / d.command.period_s)
+        R.append(r)
+        W.append(w)
     return np.concatenate(f), np.concatenate(R), np.concatenate(W)
 
 

@@ -321,11 +321,8 @@ class CameraTrackerNode(Node):
 
 def _quaternion(R: np.ndarray):
     """(x, y, z, w) of a rotation matrix."""
-    w = math.sqrt(max(0.0, 1 + R[0, 0] + R[1, 1] + R[2, 2])) / 2
-    x = math.copysign(math.sqrt(max(0.0, 1 + R[0, 0] - R[1, 1] - R[2, 2])) / 2, R[2, 1] - R[1, 2])
-    y = math.copysign(math.sqrt(max(0.0, 1 - R[0, 0] + R[1, 1] - R[2, 2])) / 2, R[0, 2] - R[2, 0])
-    z = math.copysign(math.sqrt(max(0.0, 1 - R[0, 0] - R[1, 1] + R[2, 2])) / 2, R[1, 0] - R[0, 1])
-    return float(x), float(y), float(z), float(w)
+    from scipy.spatial.transform import Rotation
+    return tuple(float(v) for v in Rotation.from_matrix(R).as_quat())
 
 
 def main(args=None) -> int:
