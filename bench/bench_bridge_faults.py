@@ -1,5 +1,5 @@
 """Fault benchmark of the Galil bridge: a few hundred fuzzed trajectories and stops at random phases through the
-ROS-free bridge (hexapod_ros.bridge.GalilBridge) with a real fake DMC-4080 over TCP and the controller protection
+ROS-free bridge (hexapod_ros.app.bridge.GalilBridge) with a real fake DMC-4080 over TCP and the controller protection
 installed, then the host-death runs of bench/bench_host_death.py.
 
 Counted: ``unsafe_reached`` (an unsafe or malformed trajectory that got a CD segment to the controller or was not
@@ -20,8 +20,8 @@ import time
 
 import numpy as np
 
-from hexapod_ros.bridge import GalilBridge, Gate, Request
-from hexapod_ros.bridge.gate import ACTUATORS
+from hexapod_ros.app.bridge import GalilBridge, Gate, Request
+from hexapod_ros.app.bridge.gate import ACTUATORS
 from hexapod_ros.core.clearance import table_for_hexapod
 from hexapod_ros.core.geometry import load_hexapod
 from hexapod_ros.core.kinematics import Datum, inverse_kinematics

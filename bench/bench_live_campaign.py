@@ -36,7 +36,7 @@ os.environ.setdefault("ROS_DOMAIN_ID", "81")
 
 import numpy as np  # noqa: E402
 
-from hexapod_ros.config import config_dir  # noqa: E402
+from hexapod_ros.io.config import config_dir  # noqa: E402
 from hexapod_ros.io.bags import (TRIGGER_EDGE_TOPIC, TRIGGER_EDGE_TYPE, WRENCH_TOPIC, open_reader,  # noqa: E402
                                  typestore)
 

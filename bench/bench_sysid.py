@@ -3,7 +3,7 @@
 6 experiments x 2 realizations x 10 periods of 20 s at 1 kHz (40 lines, 0.4-2.35 Hz), 6 inputs and 6 outputs, ramps
 of 1 s: 12 x 202 s, 2.42 M setpoint and 2.42 M wrench samples. The bag is simulated once on the twin (dry cylinder,
 noise, a 41.1 ms delay) and cached under ~/.cache/hexapod_ros/bench/; each timed run is a fresh process that reads the
-bag with :mod:`hexapod_ros.io.bags`, segments it and runs :func:`hexapod_ros.identification.identify` (robust LPM,
+bag with :mod:`hexapod_ros.io.bags`, segments it and runs :func:`hexapod_ros.app.identification.identify` (robust LPM,
 delay estimated, two passes). Reports bag reading and estimation separately, the median of ``--runs`` runs, and the
 process's peak RSS.
 
@@ -26,7 +26,7 @@ HERE = Path(__file__).resolve().parent
 CHILD = r"""
 import json, resource, sys, time
 t0 = time.perf_counter()
-from hexapod_ros.identification import experiment_data, identify
+from hexapod_ros.app.identification import experiment_data, identify
 from hexapod_ros.io.bags import read_bag, segment_experiments
 from hexapod_ros.io.setup import parse_setup
 t_import = time.perf_counter() - t0
@@ -52,8 +52,8 @@ print(json.dumps({"import_s": t_import, "read_s": t_read, "estimate_s": t_est,
 def make_bag(path: Path, *, seed: int = 11, **effects) -> None:
     """Simulate the benchmark's MIMO campaign into ``path`` (once): the dry cylinder with noise, a 41.1 ms delay
     and any further twin ``effects`` (bench_diagnose.py hides a load coupling in it)."""
-    from hexapod_ros.campaign import simulate_campaign
-    from hexapod_ros.config import config_dir
+    from hexapod_ros.app.campaign import simulate_campaign
+    from hexapod_ros.io.config import config_dir
     from hexapod_ros.core.multisine import MultisineSpec, design_multisine
     from hexapod_ros.core.twin import TwinModel
     from hexapod_ros.io.setup import load_setup

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 import yaml
 
-from hexapod_ros.config import config_dir
+from hexapod_ros.io.config import config_dir
 from hexapod_ros.core import clearance as C
 from hexapod_ros.core.geometry import load_hexapod
 

@@ -29,7 +29,7 @@ def surge_design(out, resolution: float, periods: int = 3, realizations: int = 1
     """The dry SISO surge of Table 1 shortened for a test (``hexapod-multisine design`` at ``resolution`` Hz),
     written to ``out``; returns (design.json, experiment 0's trajectory file, its design_json text)."""
     from hexapod_ros.cli.multisine import main as multisine
-    from hexapod_ros.config import config_dir
+    from hexapod_ros.io.config import config_dir
     assert multisine(["design", str(config_dir() / "multisine_siso_surge.yaml"), "--out", str(out),
                       "--resolution", str(resolution), "--periods", str(periods), "--realizations",
                       str(realizations), "--setup", str(config_dir() / "setup_dry_cylinder.yaml"),

@@ -19,7 +19,7 @@ from hexapod_ros.cli import plan as plan_cli
 from hexapod_ros.cli import replay as replay_cli
 from hexapod_ros.cli import sysid as sysid_cli
 from hexapod_ros.cli import track as track_cli
-from hexapod_ros.config import ConfigError, config_dir
+from hexapod_ros.io.config import ConfigError, config_dir
 from hexapod_ros.io.design import load_design
 from hexapod_ros.io.setup import load_setup, parse_setup
 from hexapod_ros.io.trajectory import TrajectoryFileError, read_trajectory_file

@@ -1,4 +1,4 @@
-"""The bridge's own check (hexapod_ros.bridge.gate), without ROS: every field, the limits digest, and the planner's
+"""The bridge's own check (hexapod_ros.app.bridge.gate), without ROS: every field, the limits digest, and the planner's
 whole constraint set on the forward kinematics of the received lengths; fuzzed with hypothesis against the
 independent truth of check_trajectory on the poses the lengths were made from."""
 import math
@@ -9,7 +9,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from hexapod_ros.bridge.gate import ACTUATORS, Gate, Refused, Request
+from hexapod_ros.app.bridge.gate import ACTUATORS, Gate, Refused, Request
 from hexapod_ros.core.kinematics import Datum, inverse_kinematics
 from hexapod_ros.core.limits import _block, check_trajectory
 from hexapod_ros.hardware.fake_galil import FakeGalil

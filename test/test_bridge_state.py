@@ -1,4 +1,4 @@
-"""The ROS-free bridge (hexapod_ros.bridge.GalilBridge) on a real fake DMC-4080 over TCP: stops that latch at every
+"""The ROS-free bridge (hexapod_ros.app.bridge.GalilBridge) on a real fake DMC-4080 over TCP: stops that latch at every
 phase of the worker's pipeline, not homed, a worker that survives any exception, the heartbeat at rest, the
 protection refused on a wrong limit-switch polarity."""
 import threading
@@ -7,8 +7,8 @@ import time
 import numpy as np
 import pytest
 
-from hexapod_ros.bridge import GalilBridge, Gate, Request
-from hexapod_ros.bridge.gate import ACTUATORS
+from hexapod_ros.app.bridge import GalilBridge, Gate, Request
+from hexapod_ros.app.bridge.gate import ACTUATORS
 from hexapod_ros.hardware.fake_galil import FakeGalil
 from hexapod_ros.hardware.galil import GalilClient, GalilError, StreamAborted
 from hexapod_ros.hardware.galil_protection import Protection

@@ -18,7 +18,7 @@ from rclpy.executors import MultiThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
-from hexapod_ros.config import config_dir  # noqa: E402
+from hexapod_ros.io.config import config_dir  # noqa: E402
 from hexapod_ros.core.tracking import Camera, HandEye, matrix_to_pose, rotation_angle_deg  # noqa: E402
 from hexapod_ros.io.setup import load_setup  # noqa: E402
 from hexapod_ros.nodes.camera_tracker import CameraTrackerNode, commanded_platform_in_base, default_rig_geometry  # noqa: E402

@@ -1,4 +1,4 @@
-"""Loading and validating config/hexapod.yaml (hexapod_ros/config.py, hexapod_ros/core/geometry.py).
+"""Loading and validating config/hexapod.yaml (hexapod_ros/io/config.py, hexapod_ros/core/geometry.py).
 
 Every error must name the file and the dotted key. The geometry values are being retuned: the tests read them from
 the shipped file and only edit copies of it.
@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hexapod_ros.config import ConfigError, Section
+from hexapod_ros.io.config import ConfigError, Section
 from hexapod_ros.core.geometry import default_hexapod, load_hexapod
 
 

@@ -22,7 +22,7 @@ from rclpy.executors import MultiThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
-from hexapod_ros.config import ConfigError, config_dir  # noqa: E402
+from hexapod_ros.io.config import ConfigError, config_dir  # noqa: E402
 from hexapod_ros.core.calibration import (Calibration, CalibrationError, frame_transform_matrix,  # noqa: E402
                                           WRENCH_CHANNELS, WRENCH_UNITS)
 from hexapod_ros.core.loadcell import wrench_transform_matrix  # noqa: E402

@@ -17,7 +17,7 @@ import numpy as np
 from std_msgs.msg import Header
 import pytest
 
-from hexapod_ros.config import config_dir
+from hexapod_ros.io.config import config_dir
 from hexapod_ros.core.geometry import load_hexapod
 from hexapod_ros.core.kinematics import Datum, inverse_kinematics
 from hexapod_ros.core.twin import TwinModel

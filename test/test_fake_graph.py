@@ -15,7 +15,7 @@ from rclpy.executors import MultiThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
-from hexapod_ros.config import config_dir  # noqa: E402
+from hexapod_ros.io.config import config_dir  # noqa: E402
 from hexapod_ros.nodes.common import stream_qos  # noqa: E402
 from hexapod_ros.nodes.daq import DaqNode  # noqa: E402
 from hexapod_ros.nodes.galil_bridge import GalilBridgeNode  # noqa: E402

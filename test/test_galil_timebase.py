@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from hexapod_ros.bridge.gate import ACTUATORS, Gate, Request
+from hexapod_ros.app.bridge.gate import ACTUATORS, Gate, Request
 from hexapod_ros.core.geometry import load_hexapod
 from hexapod_ros.hardware.fake_galil import FakeGalil
 from hexapod_ros.hardware.galil import ContourStreamer, CountScale, GalilClient, GalilError, resample

@@ -20,11 +20,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hexapod_ros.campaign import simulate_campaign
-from hexapod_ros.config import ConfigError, config_dir, read_text
+from hexapod_ros.app.campaign import simulate_campaign
+from hexapod_ros.io.config import ConfigError, config_dir, read_text
 from hexapod_ros.core.multisine import MultisineSpec, design_multisine
 from hexapod_ros.core.twin import TwinModel
-from hexapod_ros.identification import read_experiments
+from hexapod_ros.app.identification import read_experiments
 from hexapod_ros.io import bags
 from hexapod_ros.io.setup import load_setup
 
@@ -283,7 +283,7 @@ def test_a_device_is_refused_by_name_not_read_forever(tmp_path, monkeypatch):
     for dev in ("/dev/null", "/dev/urandom"):
         with pytest.raises(ConfigError, match="not a regular file"):
             read_text(dev)
-    import hexapod_ros.config as config
+    import hexapod_ros.io.config as config
     big = tmp_path / "big.yaml"
     big.write_text("a: 1\n" * 100)
     monkeypatch.setattr(config, "MAX_TEXT_BYTES", 100)

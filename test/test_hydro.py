@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 import yaml
 
-from hexapod_ros.config import ConfigError, config_dir
+from hexapod_ros.io.config import ConfigError, config_dir
 from hexapod_ros.core import hydro as H
 from hexapod_ros.io.setup import load_setup, parse_setup
 

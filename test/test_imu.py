@@ -19,7 +19,7 @@ os.environ.setdefault("ROS_DOMAIN_ID", "74")
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from hexapod_ros.config import ConfigError, config_dir  # noqa: E402
+from hexapod_ros.io.config import ConfigError, config_dir  # noqa: E402
 from hexapod_ros.core.dynamics import GRAVITY  # noqa: E402
 from hexapod_ros.core.geometry import load_hexapod  # noqa: E402
 from hexapod_ros.core.imu_kinematics import (datum_acceleration_from_imu, datum_acceleration_spectrum,  # noqa: E402
@@ -250,7 +250,7 @@ def test_servo_chatter_does_not_alias_onto_the_low_lines(hexapod, dry_setup):
     near 400 Hz). At 400 Hz ODR the band 0.2 .. 5 Hz of the IMU at rest (no line there) stays at the BMI088's noise
     floor (160 ug/sqrt(Hz)) with its low-pass; with the filter opened to 449 Hz the chatter folds there, 10 times
     the floor."""
-    from hexapod_ros.servo_playback import ServoPlayback
+    from hexapod_ros.app.servo_playback import ServoPlayback
     sp = ServoPlayback(dry_setup, origin_ns=0, hexapod=hexapod)
     n = int(6 * sp.sample_rate)
     true, _ = sp.closed_loop(np.tile([0.5, 0.3, 0.7, 0.45, 0.2, 0.6], (n, 1)))  # counts: between two each
@@ -363,7 +363,7 @@ def test_node_publishes_imu_at_its_rate_in_its_frame(hexapod, tmp_path):
     from rclpy.parameter import Parameter
     from sensor_msgs.msg import Imu
 
-    from hexapod_ros.bridge.gate import ACTUATORS
+    from hexapod_ros.app.bridge.gate import ACTUATORS
     from hexapod_ros.hardware.fake_timeline import TRUTH_TOPIC, now_ns
     from hexapod_ros.io.bags import IMU_TOPIC
     from hexapod_ros.nodes.common import ParameterError, make_sample_block, stamp_at, stream_qos

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from helpers import CpuHog, FakeRigTruth
 
-from hexapod_ros.config import config_dir
+from hexapod_ros.io.config import config_dir
 
 
 @pytest.fixture(scope="module")
@@ -27,8 +27,8 @@ def test_dry_siso_campaign_through_the_live_graph_recovers_the_mass(short_design
     """With a CPU hog beside the graph (Part H): every experiment's trigger edge is located in the DAQ's sample clock
     at the true edge (within one DAQ sample), the measured input gives the mass, the diagnosis sees no jitter."""
     from hexapod_ros.cli.run import main as run
-    from hexapod_ros.diagnosis import diagnose_bag
-    from hexapod_ros.identification import identify_bag
+    from hexapod_ros.app.diagnosis import diagnose_bag
+    from hexapod_ros.app.identification import identify_bag
     from hexapod_ros.io.bags import END, START, TRIGGER, WRENCH_TOPIC, read_bag
     monkeypatch.setenv("ROS_DOMAIN_ID", "67")
     bag, ident = tmp_path / "live.bag", tmp_path / "id"
@@ -80,7 +80,7 @@ def test_the_runner_node_and_the_recorder_node_run_a_campaign_by_service(short_d
     from std_srvs.srv import Trigger
 
     from hexapod_ros.cli.run import spawn_fake_nodes, stop_processes
-    from hexapod_ros.identification import identify_bag
+    from hexapod_ros.app.identification import identify_bag
     from hexapod_ros.nodes.common import stream_qos
     from hexapod_ros.nodes.runner import RunnerNode
     monkeypatch.setenv("ROS_DOMAIN_ID", "69")

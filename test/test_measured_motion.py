@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from hexapod_ros.bridge.measured_motion import MeasuredMotion
+from hexapod_ros.app.bridge.measured_motion import MeasuredMotion
 from hexapod_ros.core.geometry import load_hexapod
 from hexapod_ros.core.kinematics import Datum, inverse_kinematics
 from hexapod_ros.hardware.fake_galil import FakeGalil

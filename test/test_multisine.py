@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import yaml
 
-from hexapod_ros.config import ConfigError
+from hexapod_ros.io.config import ConfigError
 from hexapod_ros.core.excitation_check import check_design, largest_passing_scale, search_scale
 from hexapod_ros.core.geometry import DOFS
 from hexapod_ros.core.limits import check_trajectory
@@ -378,7 +378,7 @@ def test_spec_yaml_gives_the_spec_with_peaks_from_the_ratio_and_overrides(tmp_pa
     s3 = load_spec(write_spec(tmp_path / "b.yaml"), {"dofs": ["x"]})
     assert s3.dofs == ("x",) and s3.peak == {"x": 0.004}
     # the shipped specs load and are the paper's Table 1
-    from hexapod_ros.config import config_dir
+    from hexapod_ros.io.config import config_dir
 
     siso = load_spec(config_dir() / "multisine_siso_surge.yaml")
     assert siso.dofs == ("x",) and siso.peak == {"x": 0.01} and (siso.f_min, siso.f_max, siso.resolution) == \
@@ -640,7 +640,7 @@ def test_hexapod_plan_check_accepts_a_written_experiment(cli_run):
 
 
 def test_cli_with_setup_and_optimiser(tmp_path):
-    from hexapod_ros.config import config_dir
+    from hexapod_ros.io.config import config_dir
 
     spec = write_spec(tmp_path / "s.yaml", dofs=["x"], band_hz=[1.0, 5.0], realizations=1, rotation_ratio=None)
     code, stdout, stderr = run_cli("design", spec, "--out", tmp_path / "o", "--no-clearance", "--quiet",

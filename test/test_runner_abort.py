@@ -20,7 +20,7 @@ import rclpy  # noqa: E402
 from rclpy.executors import MultiThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
-from hexapod_ros.config import config_dir  # noqa: E402
+from hexapod_ros.io.config import config_dir  # noqa: E402
 from hexapod_ros.hardware.daq import DaqError  # noqa: E402
 from hexapod_ros.io.bags import ABORT, END, SATURATION_TOPIC, START, TRIGGER, read_bag  # noqa: E402
 from hexapod_ros.io.disk_space import (DiskSpaceError, check_free_space, expected_bag_bytes,  # noqa: E402
@@ -51,7 +51,7 @@ def graph(bag, **runner_kw):
     from hexapod_ros.nodes.loadcell import LoadcellNode
     from hexapod_ros.nodes.planner import PlannerNode
     from hexapod_ros.nodes.recorder import RecorderNode
-    from hexapod_ros.runner import CampaignRunner
+    from hexapod_ros.nodes.campaign_runner import CampaignRunner
     ctx = rclpy.context.Context()
     rclpy.init(context=ctx)
     nodes = []
@@ -132,7 +132,7 @@ def test_a_saturated_load_cell_aborts_or_is_recorded_and_left_out(design, tmp_pa
     """Gauge g2 driven past the NI 9239's range for 0.3 s in period 0. By default the runner aborts on the first
     saturated sample; with abort_on_saturation False the experiment runs to its END, the flags are in the bag
     (/loadcell/saturation) and the identification leaves period 0 out, saying so."""
-    from hexapod_ros.identification import identification_json, identify_bag
+    from hexapod_ros.app.identification import identification_json, identify_bag
     _, path, dj = design
     bag = tmp_path / "saturated.bag"
     with graph(bag, abort_on_saturation=False) as g:
@@ -165,7 +165,7 @@ def test_the_runner_aborts_on_the_first_saturated_sample():
     """The default runner: a /loadcell/saturation block with a flagged sample after START trips the abort, naming
     the load cell; one before START (or outside an experiment) does not."""
     from hexapod_msgs.msg import SampleBlock
-    from hexapod_ros.runner import CampaignRunner
+    from hexapod_ros.nodes.campaign_runner import CampaignRunner
     ctx = rclpy.context.Context()
     rclpy.init(context=ctx)
     try:

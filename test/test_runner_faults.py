@@ -14,7 +14,7 @@ import rclpy  # noqa: E402
 from rclpy.executors import MultiThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
-from hexapod_ros.config import config_dir  # noqa: E402
+from hexapod_ros.io.config import config_dir  # noqa: E402
 from helpers import surge_design, wait_for  # noqa: E402
 
 SETUP = str(config_dir() / "setup_dry_cylinder.yaml")
@@ -37,7 +37,7 @@ def test_galil_link_lost_mid_motion_aborts_the_experiment(trajectory, tmp_path):
     from hexapod_ros.nodes.loadcell import LoadcellNode
     from hexapod_ros.nodes.planner import PlannerNode
     from hexapod_ros.nodes.recorder import RecorderNode
-    from hexapod_ros.runner import CampaignRunner
+    from hexapod_ros.nodes.campaign_runner import CampaignRunner
     ctx = rclpy.context.Context()
     rclpy.init(context=ctx)
     nodes = []

@@ -12,12 +12,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from hexapod_ros.campaign import simulate_campaign
-from hexapod_ros.config import ConfigError, config_dir
+from hexapod_ros.app.campaign import simulate_campaign
+from hexapod_ros.io.config import ConfigError, config_dir
 from hexapod_ros.core.loadcell import solid_mass_matrix
 from hexapod_ros.core.multisine import MultisineSpec, design_multisine, experiment_signal
 from hexapod_ros.core.twin import Periodic, TwinModel, simulate_wrench
-from hexapod_ros.identification import ExperimentData, IdentificationError, identify, identify_bag
+from hexapod_ros.app.identification import ExperimentData, IdentificationError, identify, identify_bag
 from hexapod_ros.io.setup import load_setup, parse_setup
 
 NOISE = np.array([0.5, 0.5, 0.5, 0.05, 0.05, 0.05])  # N, N m per sample: the ATI Omega 160 on the carriage [chosen]

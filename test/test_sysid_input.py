@@ -1,6 +1,6 @@
 """Identification from the measured input (Part H items 1 and 5): bags from the fake rig's PID played offline
-(``simulate --measured``: hexapod_ros.servo_playback, the fake controller's AxisModel at 976.5625 us), aligned
-by their TriggerEdges; and from the platform IMU (``simulate --imu``: hexapod_ros.imu_playback, the fake BMI088 of
+(``simulate --measured``: hexapod_ros.app.servo_playback, the fake controller's AxisModel at 976.5625 us), aligned
+by their TriggerEdges; and from the platform IMU (``simulate --imu``: hexapod_ros.app.imu_playback, the fake BMI088 of
 hardware/imu.py on its own clock). The truth is only in the simulation (the set-up's 16.67 kg dry cylinder)."""
 from __future__ import annotations
 
@@ -9,18 +9,18 @@ import dataclasses
 import numpy as np
 import pytest
 
-from hexapod_ros.campaign import CLOCK_ORIGIN_NS, simulate_campaign
-from hexapod_ros.config import config_dir
+from hexapod_ros.app.campaign import CLOCK_ORIGIN_NS, simulate_campaign
+from hexapod_ros.io.config import config_dir
 from hexapod_ros.core.multisine import MultisineSpec, design_multisine
 from hexapod_ros.core.twin import TwinModel
 from hexapod_ros.cli.sysid import main as sysid_main
-from hexapod_ros.identification import identification_json, identify_bag
+from hexapod_ros.app.identification import identification_json, identify_bag
 from hexapod_ros.hardware.imu import ImuNoise
-from hexapod_ros.imu_playback import ImuPlayback
+from hexapod_ros.app.imu_playback import ImuPlayback
 from hexapod_ros.io import bags
 from hexapod_ros.io.design import write_design
 from hexapod_ros.io.setup import load_setup
-from hexapod_ros.servo_playback import ServoPlayback
+from hexapod_ros.app.servo_playback import ServoPlayback
 
 MASS = 16.67
 LOW_NOISE = np.array([0.02] * 3 + [0.002] * 3)  # N, N m: low, so that the PID's error stands above the noise

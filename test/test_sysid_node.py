@@ -17,8 +17,8 @@ from rclpy.executors import MultiThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 
-from hexapod_ros.campaign import simulate_campaign  # noqa: E402
-from hexapod_ros.config import config_dir  # noqa: E402
+from hexapod_ros.app.campaign import simulate_campaign  # noqa: E402
+from hexapod_ros.io.config import config_dir  # noqa: E402
 from hexapod_ros.core.multisine import MultisineSpec, design_multisine  # noqa: E402
 from hexapod_ros.core.twin import TwinModel  # noqa: E402
 from hexapod_ros.io.setup import load_setup  # noqa: E402

@@ -217,7 +217,7 @@ def test_the_tracking_report_compares_tracked_with_commanded(tmp_path, capsys):
     error naming the topic."""
     import json
     from hexapod_ros.cli.track import main as track
-    from hexapod_ros.config import config_dir
+    from hexapod_ros.io.config import config_dir
     from hexapod_ros.core.tracking import commanded_platform_pose, matrix_to_pose
     from hexapod_ros.io import bags
     from hexapod_ros.io.setup import load_setup

@@ -10,7 +10,7 @@ import yaml
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hexapod_ros.config import ConfigError
+from hexapod_ros.io.config import ConfigError
 from hexapod_ros.io.setup import default_setup_text, load_setup, parse_setup
 from hexapod_ros.io.trajectory import (PoseSequence, Trajectory, TrajectoryFileError, read_trajectory_file,
                                        write_csv)

@@ -7,7 +7,7 @@ import pytest
 from hexapod_ros.core.dynamics import Payload
 from hexapod_ros.core.twin import Periodic, TwinModel, hydro_force_impulse, hydro_force_periodic, simulate_wrench
 from hexapod_ros.io.setup import load_setup
-from hexapod_ros.config import config_dir
+from hexapod_ros.io.config import config_dir
 
 G = 9.80665
 

@@ -35,7 +35,7 @@ import shutil
 import sys
 from pathlib import Path
 
-from hexapod_ros.config import ConfigError
+from hexapod_ros.io.config import ConfigError
 
 __all__ = ["EXIT_BAD_INPUT", "EXIT_INTERNAL", "Parser", "number", "whole", "check_out_dir", "check_out_file",
            "check_in_path",

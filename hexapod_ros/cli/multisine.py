@@ -24,7 +24,7 @@ import math
 import sys
 
 from hexapod_ros.cli.errors import Parser, check_out_dir, number, run, whole
-from hexapod_ros.config import Section, load_yaml
+from hexapod_ros.io.config import Section, load_yaml
 from hexapod_ros.core.geometry import DOFS, load_hexapod
 from hexapod_ros.core.multisine import SPECTRA, MultisineError, MultisineSpec, design_multisine, optimise_phases
 from hexapod_ros.io.design import LIMITS

@@ -3,7 +3,7 @@
     hexapod-run DESIGN.json --bag BAG [--setup SETUP.yaml] [--fake] [--fake-delay S] [--noise-v V]
                 [--identify DIR] [--experiments 0,1] [--quiet]
 
-Walks the procedure for every experiment of the design (:mod:`hexapod_ros.runner`: check, tare, START, execute,
+Walks the procedure for every experiment of the design (:mod:`hexapod_ros.nodes.campaign_runner`: check, tare, START, execute,
 TRIGGER, END or ABORT) against the planner, Galil bridge and load-cell nodes on the graph, while a recorder in this
 process writes BAG (the contract's topics plus the actuator feedback). ``--fake`` starts the fake hardware in this
 process as well: the planner, a Galil bridge on a fake DMC-4080 (the motion ``--fake-delay`` s after the trigger),
@@ -63,7 +63,7 @@ def fake_node_parameters(setup_file, fake_delay: float, noise_v: float, start_de
     controller's delay, calibrated with the fake rig's true placement). With ``fake_port`` the fake DMC-4080 is a
     node of its own (``fake_galil``, listening on that port, first in the list) and the bridge connects to it, as to
     a real controller; without, the bridge runs the fake in its own process (``fake: true``, one-process graphs)."""
-    from hexapod_ros.config import config_dir
+    from hexapod_ros.io.config import config_dir
     tracker = [("camera_tracker", {"backend": "synthetic", "setup_file": str(setup_file), "rate_hz": 5.0,
                                    "camera_file": str(config_dir() / "camera_fake_1mp.yaml"),
                                    "handeye_file": str(config_dir() / "handeye_fake.yaml"),
@@ -172,7 +172,7 @@ def main(argv=None) -> int:
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
 
-    from hexapod_ros.config import ConfigError
+    from hexapod_ros.io.config import ConfigError
     from hexapod_ros.io.design import DesignFileError, read_design
     from hexapod_ros.io.disk_space import DiskSpaceError, check_free_space, expected_bag_bytes, expected_streams
     from hexapod_ros.io.setup import load_setup
@@ -223,7 +223,7 @@ def main(argv=None) -> int:
     from rclpy.signals import SignalHandlerOptions
     from hexapod_ros.io.bags import SATURATION_TOPIC
     from hexapod_ros.nodes.recorder import RecorderNode
-    from hexapod_ros.runner import CampaignRunner, RunnerError
+    from hexapod_ros.nodes.campaign_runner import CampaignRunner, RunnerError
 
     procs = []
     if args.fake and not args.fake_in_process:

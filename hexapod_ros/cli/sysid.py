@@ -19,12 +19,12 @@ catalogue of effects and writes ``DIR/diagnosis.json`` (CONTRACT.md), ``DIR/mode
 ``line_ratios.png``; unless ``--no-identify``, it also identifies the bag before and after the model's corrections
 and gives their mass and damping errors against the set-up's prediction (the truth for a simulated bag).
 
-``--input`` (identify, diagnose): the motion input (:mod:`hexapod_ros.measured_input`); default measured where the
+``--input`` (identify, diagnose): the motion input (:mod:`hexapod_ros.app.measured_input`); default measured where the
 bag's ``/hexapod/measured_pose`` covers an experiment, else commanded; the report says which and why, per
 experiment, and which alignment (trigger edge or stamps) each used. ``simulate --measured`` plays the commands
-through the fake controller's PID (:mod:`hexapod_ros.servo_playback`) and records ``/hexapod/measured_pose`` and
+through the fake controller's PID (:mod:`hexapod_ros.app.servo_playback`) and records ``/hexapod/measured_pose`` and
 each experiment's TriggerEdges. ``simulate --imu`` records ``/imu/data`` for the motion played (the wrench's) through
-the fake IMU (:mod:`hexapod_ros.imu_playback`: BMI088-like noise and bias, its own clock at ``--imu-rate``, default
+the fake IMU (:mod:`hexapod_ros.app.imu_playback`: BMI088-like noise and bias, its own clock at ``--imu-rate``, default
 400 Hz); the set-up needs ``imu_in_platform``. ``identify --input imu`` uses it (never by default).
 
 Options are checked before anything is computed or written (ranges in :func:`build_parser`: delays 0 to 1 s, noise
@@ -44,9 +44,9 @@ from pathlib import Path
 import numpy as np
 
 from hexapod_ros.cli.errors import Parser, check_in_path, check_out_dir, number, run, whole
-from hexapod_ros.config import ConfigError, read_text
+from hexapod_ros.io.config import ConfigError, read_text
 from hexapod_ros.hardware.imu import RATE_RANGE as IMU_RATE_RANGE
-from hexapod_ros.measured_input import INPUTS
+from hexapod_ros.app.measured_input import INPUTS
 
 __all__ = ["main", "MAX_DELAY_S", "check_delay"]
 
@@ -123,7 +123,7 @@ def run_identify(bag, out, *, setup_file=None, delay="auto", degree=2, plots=Tru
                  quiet=True, progress=None, model_file=None, input=None):  # noqa: A002 - the option's name
     """Identify ``bag`` and write ``out``/identification.json, .npz and the plots; returns ``(ident, doc, pred)``.
     Shared by the command line and the sysid node."""
-    from hexapod_ros.identification import identification_json, identify_bag
+    from hexapod_ros.app.identification import identification_json, identify_bag
     from hexapod_ros.io.setup import load_setup
     if delay not in ("auto", "none"):
         delay = check_delay(delay, "delay")
@@ -132,7 +132,7 @@ def run_identify(bag, out, *, setup_file=None, delay="auto", degree=2, plots=Tru
     setup = load_setup(setup_file) if setup_file else None
     effects = None
     if model_file:
-        from hexapod_ros.diagnosis import load_model_file
+        from hexapod_ros.app.diagnosis import load_model_file
         effects = load_model_file(model_file)
     ident, setup = identify_bag(bag, setup=setup, delay=delay, degree=degree, progress=progress,
                                 model_effects=effects, input=input)
@@ -174,7 +174,7 @@ def _check_inputs(args) -> None:
     if args.setup:
         load_setup(args.setup)
     if getattr(args, "model", None):
-        from hexapod_ros.diagnosis import load_model_file
+        from hexapod_ros.app.diagnosis import load_model_file
         read_text(args.model)  # names the file when it is a directory or not UTF-8
         load_model_file(args.model)
 
@@ -225,7 +225,7 @@ def _summary(ident, pred) -> None:
 
 
 def cmd_simulate(args) -> int:
-    from hexapod_ros.campaign import simulate_campaign
+    from hexapod_ros.app.campaign import simulate_campaign
     from hexapod_ros.core import hydro
     from hexapod_ros.core.twin import TwinModel
     from hexapod_ros.io.design import load_design
@@ -253,12 +253,12 @@ def cmd_simulate(args) -> int:
         drift=np.array([args.drift] * 3 + [args.drift * 0.1] * 3))
     if args.model:
         from hexapod_ros.core.diagnosis import effects_to_model
-        from hexapod_ros.diagnosis import load_model_file
+        from hexapod_ros.app.diagnosis import load_model_file
         model = effects_to_model(model, load_model_file(args.model))
     imu = None
     if args.imu:
-        from hexapod_ros.campaign import CLOCK_ORIGIN_NS
-        from hexapod_ros.imu_playback import DEFAULT_IMU_RATE, ImuPlayback
+        from hexapod_ros.app.campaign import CLOCK_ORIGIN_NS
+        from hexapod_ros.app.imu_playback import DEFAULT_IMU_RATE, ImuPlayback
         if setup.imu_in_platform is None:
             raise ConfigError(f"--imu: {args.setup}: imu_in_platform: missing (the IMU's pose in platform)")
         imu = ImuPlayback(setup, origin_ns=CLOCK_ORIGIN_NS, rate=args.imu_rate or DEFAULT_IMU_RATE, seed=args.seed)
@@ -266,8 +266,8 @@ def cmd_simulate(args) -> int:
         raise ConfigError("--imu-rate: only with --imu")
     motion = None
     if args.measured:
-        from hexapod_ros.campaign import CLOCK_ORIGIN_NS
-        from hexapod_ros.servo_playback import ServoPlayback
+        from hexapod_ros.app.campaign import CLOCK_ORIGIN_NS
+        from hexapod_ros.app.servo_playback import ServoPlayback
         motion = ServoPlayback(setup, origin_ns=CLOCK_ORIGIN_NS)
     step, close = _bar(design.n_experiments, "simulate", args.quiet)
     try:
@@ -302,7 +302,7 @@ def run_diagnose(bag, out, *, setup_file=None, effects=None, min_gain=0.01, iden
                  progress=None, input=None):  # noqa: A002 - the option's name
     """Diagnose ``bag`` and write ``out``/diagnosis.json, model.yaml, report.md and the plots; returns the doc."""
     from hexapod_ros.core import diagnosis as core
-    from hexapod_ros.diagnosis import corrected_inputs, diagnose_bag, diagnosis_json, write_model_file
+    from hexapod_ros.app.diagnosis import corrected_inputs, diagnose_bag, diagnosis_json, write_model_file
     from hexapod_ros.io.setup import load_setup
     if not (isinstance(min_gain, (int, float)) and 0.0 <= min_gain < 1.0):
         raise ConfigError(f"min_gain: expected 0 to less than 1 (a share of the misfit beyond noise), got {min_gain!r}")
@@ -318,7 +318,7 @@ def run_diagnose(bag, out, *, setup_file=None, effects=None, min_gain=0.01, iden
              "analysis": {"baseline": core.analyse(diag.base, data), "extended": core.analyse(diag.model, data)}}
     write_model_file(out / "model.yaml", diag.effects(), source=str(bag))
     if identify:
-        from hexapod_ros.identification import identify as identify_fn
+        from hexapod_ros.app.identification import identify as identify_fn
         if progress is not None:
             progress("identifying before and after the corrections")
         before = identify_fn(experiments, setup, input=input)
@@ -408,7 +408,7 @@ def _params_text(params: dict, unc: dict) -> str:
 
 
 def cmd_diagnose(args) -> int:
-    from hexapod_ros.diagnosis import summary_lines
+    from hexapod_ros.app.diagnosis import summary_lines
 
     check_out_dir(args.out)
     check_in_path(args.bag, "bag", directory_ok=True)

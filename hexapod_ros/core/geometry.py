@@ -19,7 +19,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from hexapod_ros.config import ConfigError, Section, config_dir, load_yaml
+from hexapod_ros.io.config import ConfigError, Section, config_dir, load_yaml
 
 __all__ = ["Actuator", "Hexapod", "hexapod_from_section", "load_hexapod", "default_hexapod", "DOFS"]
 

@@ -40,7 +40,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from hexapod_ros.config import ConfigError, Section
+from hexapod_ros.io.config import ConfigError, Section
 from hexapod_ros.core.cachefile import save_npz_atomic
 
 __all__ = ["Hydrodynamics", "vertical_cylinder", "cached_vertical_cylinder", "cylinder_resolution",

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hexapod_ros.config import ConfigError, config_dir, load_yaml
+from hexapod_ros.io.config import ConfigError, config_dir, load_yaml
 from hexapod_ros.core.calibration import (NI9239_RANGE_V, Calibration, CalibrationError,
                                           frame_transform_matrix)
 

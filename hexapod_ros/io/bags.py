@@ -65,41 +65,14 @@ __all__ = [
     "TRIGGER_EDGE_TYPE", "IMU_TYPE", "TriggerEdge", "ImuStream", "ImuSlice",
 ]
 
-SETUP_TOPIC = "/hexapod/setup"
-EVENT_TOPIC = "/hexapod/experiment"
-SETPOINT_TOPIC = "/hexapod/setpoint"
-WRENCH_TOPIC = "/loadcell/wrench"
-CONTRACT_TOPICS = (SETUP_TOPIC, EVENT_TOPIC, SETPOINT_TOPIC, WRENCH_TOPIC)
-#: optional (additive): the load cell's per-sample saturation flag, aligned with WRENCH_TOPIC by first_index
-SATURATION_TOPIC = "/loadcell/saturation"
-#: optional (contract v2, "Optional topics"): trigger edges in a device's sample clock, the measured motion, an IMU
-TRIGGER_EDGE_TOPIC = "/hexapod/trigger_edge"
-MEASURED_POSE_TOPIC = "/hexapod/measured_pose"
-IMU_TOPIC = "/imu/data"
-IMU_FRAME = "imu"
+from hexapod_ros.contract import (  # noqa: F401  (re-exported: the bag API's names)
+    ABORT, ACTUATOR_TRAJECTORY_TYPE, CONTRACT_TOPICS, END, EVENT_TOPIC, EVENT_TYPE, IMU_FRAME, IMU_TOPIC, IMU_TYPE,
+    KIND_NAMES, MEASURED_POSE_TOPIC, REQUIRED_DESIGN_KEYS, SAMPLE_BLOCK_TYPE, SATURATION_TOPIC, SETPOINT_CHANNELS,
+    SETPOINT_FRAME, SETPOINT_TOPIC, SETPOINT_UNITS, SETUP_TOPIC, START, STRING_TYPE, TRIGGER, TRIGGER_EDGE_TOPIC,
+    TRIGGER_EDGE_TYPE, WRENCH_CHANNELS, WRENCH_FRAME, WRENCH_TOPIC, WRENCH_UNITS)
 
-SETPOINT_CHANNELS = ("x", "y", "z", "roll", "pitch", "yaw")
-SETPOINT_UNITS = ("m", "m", "m", "rad", "rad", "rad")
-SETPOINT_FRAME = "base"
-WRENCH_CHANNELS = ("fx", "fy", "fz", "tx", "ty", "tz")
-WRENCH_UNITS = ("N", "N", "N", "N.m", "N.m", "N.m")
-WRENCH_FRAME = "load_cell"
-
-START, TRIGGER, END, ABORT = 0, 1, 2, 3
-KIND_NAMES = {START: "START", TRIGGER: "TRIGGER", END: "END", ABORT: "ABORT"}
-
-STRING_TYPE = "std_msgs/msg/String"
-EVENT_TYPE = "hexapod_msgs/msg/ExperimentEvent"
-SAMPLE_BLOCK_TYPE = "hexapod_msgs/msg/SampleBlock"
-ACTUATOR_TRAJECTORY_TYPE = "hexapod_msgs/msg/ActuatorTrajectory"
-TRIGGER_EDGE_TYPE = "hexapod_msgs/msg/TriggerEdge"
-IMU_TYPE = "sensor_msgs/msg/Imu"
 _TOPIC_TYPES = {SETUP_TOPIC: STRING_TYPE, EVENT_TOPIC: EVENT_TYPE, SETPOINT_TOPIC: SAMPLE_BLOCK_TYPE,
                 WRENCH_TOPIC: SAMPLE_BLOCK_TYPE}
-
-#: keys of ``design_json`` the contract requires (CONTRACT.md, "The excitation design")
-REQUIRED_DESIGN_KEYS = ("experiment", "realization", "sample_rate", "period_samples", "periods", "ramp_in_s",
-                        "ramp_out_s", "excited_lines", "dofs")
 
 _NS = 1_000_000_000
 

@@ -58,7 +58,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hexapod_ros.config import ConfigError, read_text
+from hexapod_ros.io.config import ConfigError, read_text
 from hexapod_ros.core.multisine import (Design, MultisineError, MultisineSpec, excited_lines, experiment_phases,
                                         experiment_signal)
 

@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from hexapod_ros.config import ConfigError, Section, read_text
+from hexapod_ros.io.config import ConfigError, Section, read_text
 from hexapod_ros.core.dynamics import GRAVITY, Payload
 
 __all__ = ["Setup", "parse_setup", "load_setup", "default_setup_text", "check_setup_matches", "SETUP_KEYS",

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from hexapod_ros.config import read_text
+from hexapod_ros.io.config import read_text
 from hexapod_ros.core.geometry import DOFS
 
 __all__ = ["Trajectory", "PoseSequence", "TrajectoryFileError", "read_trajectory_file", "write_csv", "BOUNDS"]

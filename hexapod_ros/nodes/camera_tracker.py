@@ -70,7 +70,7 @@ PARAMETERS = {
 
 def default_rig_geometry() -> HandEye:
     """The fake rig's camera and board placement, ``config/handeye_fake.yaml`` [chosen]."""
-    from hexapod_ros.config import config_dir
+    from hexapod_ros.io.config import config_dir
     return load_handeye_file(config_dir() / "handeye_fake.yaml")
 
 

@@ -29,7 +29,7 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from hexapod_ros.bridge.gate import ACTUATORS
+from hexapod_ros.app.bridge.gate import ACTUATORS
 from hexapod_ros.hardware.fake_timeline import SERVO_STREAM, TRIGGER_LINE_TOPIC, TRUTH_TOPIC
 
 __all__ = ["ParameterError", "SampleBlockError", "declare_parameters", "latched_qos", "stream_qos", "stamp_at",

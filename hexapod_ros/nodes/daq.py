@@ -51,7 +51,7 @@ from hexapod_msgs.msg import ExperimentEvent, SampleBlock, TriggerEdge
 from rclpy.node import Node
 from std_msgs.msg import Header
 
-from hexapod_ros.config import ConfigError, check_ranges
+from hexapod_ros.io.config import ConfigError, check_ranges
 from hexapod_ros.core.calibration import GAUGE_CHANNELS
 from hexapod_ros.hardware.daq import (DEFAULT_NI_CHANNELS, DEFAULT_NI_COUNTER, DEFAULT_NI_COUNTER_TERMINAL, DaqBackend,
                                       DaqConfigError, DaqError, FakeDaqBackend, check_sample_rate, make_backend)

@@ -22,7 +22,7 @@ from functools import partial
 
 from rclpy.node import Node
 
-from hexapod_ros.config import ConfigError
+from hexapod_ros.io.config import ConfigError
 from hexapod_ros.core.geometry import load_hexapod
 from hexapod_ros.hardware.fake_galil import FakeGalil
 from hexapod_ros.hardware.realtime import make_realtime

@@ -3,10 +3,10 @@
     ros2 run hexapod_ros galil_bridge --ros-args -p host:=192.168.1.10 -p setup_file:=setup.yaml
     ros2 run hexapod_ros galil_bridge --ros-args -p fake:=true        # a fake controller in this process
 
-A thin shell around :class:`hexapod_ros.bridge.GalilBridge` (all the logic, without ROS). Subscribes
+A thin shell around :class:`hexapod_ros.app.bridge.GalilBridge` (all the logic, without ROS). Subscribes
 ``/hexapod/actuator_trajectory`` (ActuatorTrajectory, transient local): every trajectory, whoever published it, is
 checked again here against this node's own hexapod config and set-up (forward kinematics of the lengths, then the
-planner's whole constraint set with the same kernels, the limits digest, homed, size; :mod:`hexapod_ros.bridge.gate`),
+planner's whole constraint set with the same kernels, the limits digest, homed, size; :mod:`hexapod_ros.app.bridge.gate`),
 decimated to the contour segments, pre-loaded and released when its sample 0 (the header stamp) is due.
 
 Publishes ``~/status`` (std_msgs/String JSON: ``refused``, ``triggered``, ``done``, ``aborted`` with
@@ -19,7 +19,7 @@ a1..a6, m, polled with the limit switches on a second link, which also keeps up 
 With ``measured_pose`` (default): ``/hexapod/measured_pose`` (SampleBlock x..yaw as ``/hexapod/setpoint``, frame
 ``base``) from the controller's data record every ``record_period_samples`` servo samples, stamped in controller
 time, and per release a ``/hexapod/trigger_edge`` (stream ``/hexapod/measured_pose``, transient local) paired with
-the nearest TRIGGER on ``/hexapod/experiment``; :mod:`hexapod_ros.bridge.measured_motion`. Diagnostics
+the nearest TRIGGER on ``/hexapod/experiment``; :mod:`hexapod_ros.app.bridge.measured_motion`. Diagnostics
 ``measured_records``, ``lost_records``, ``last_edge``. Without a data record the bridge works as before (said once).
 """
 from __future__ import annotations
@@ -39,10 +39,10 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Header, String
 from std_srvs.srv import Trigger
 
-from hexapod_ros.bridge import GalilBridge, Gate, Request
-from hexapod_ros.bridge.gate import ACTUATORS
-from hexapod_ros.bridge.measured_motion import MeasuredMotionFeed
-from hexapod_ros.config import ConfigError
+from hexapod_ros.app.bridge import GalilBridge, Gate, Request
+from hexapod_ros.app.bridge.gate import ACTUATORS
+from hexapod_ros.app.bridge.measured_motion import MeasuredMotionFeed
+from hexapod_ros.io.config import ConfigError
 from hexapod_ros.core.clearance import table_for_hexapod
 from hexapod_ros.core.geometry import load_hexapod
 from hexapod_ros.hardware.fake_galil import FakeGalil

@@ -45,8 +45,8 @@ from hexapod_msgs.msg import SampleBlock
 from rclpy.node import Node
 from sensor_msgs.msg import Imu
 
-from hexapod_ros.bridge.gate import ACTUATORS
-from hexapod_ros.config import ConfigError, check_ranges
+from hexapod_ros.app.bridge.gate import ACTUATORS
+from hexapod_ros.io.config import ConfigError, check_ranges
 from hexapod_ros.core.geometry import load_hexapod
 from hexapod_ros.hardware.fake_timeline import TRUTH_TOPIC, now_ns
 from hexapod_ros.hardware.imu import BMI088_NOISE, FakeImu, ImuConfigError, ImuError, ImuNoise, ImuSamples

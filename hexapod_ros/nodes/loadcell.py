@@ -50,7 +50,7 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 
-from hexapod_ros.config import ConfigError
+from hexapod_ros.io.config import ConfigError
 from hexapod_ros.core.calibration import GAUGE_CHANNELS, WRENCH_CHANNELS, WRENCH_UNITS
 from hexapod_ros.io.ati_cal import load_loadcell_config
 from hexapod_ros.io.bags import SATURATION_TOPIC

@@ -1,6 +1,6 @@
 """The planner node: motion requests in, checked trajectories (or refusals) out.
 
-A thin ROS 2 shell around :class:`hexapod_ros.planning.Planner`, which does all the planning and checking. Run it with
+A thin ROS 2 shell around :class:`hexapod_ros.app.planning.Planner`, which does all the planning and checking. Run it with
 ``planner`` (the console script) or ``ros2 run hexapod_ros planner`` on a ROS install.
 
 Parameters (read-only, set at start):
@@ -74,7 +74,7 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from std_msgs.msg import String
 
-from hexapod_ros.config import ConfigError
+from hexapod_ros.io.config import ConfigError
 from hexapod_ros.core.clearance import table_for_hexapod
 from hexapod_ros.core.geometry import load_hexapod
 from hexapod_ros.core.kinematics import KinematicsError, forward_kinematics
@@ -82,7 +82,7 @@ from hexapod_ros.io.setup import check_setup_matches, load_setup
 from hexapod_ros.nodes.common import (POSE_CHANNELS, POSE_UNITS, ParameterError, SampleBlockError,
                                       as_float64_array, declare_parameters, diagnostic_status, latched_qos,
                                       make_sample_block, parse_sample_block, run_node, stamp_at, stream_qos)
-from hexapod_ros.planning import FILE, SEQUENCE, TARGET, TRAJECTORY, Planner
+from hexapod_ros.app.planning import FILE, SEQUENCE, TARGET, TRAJECTORY, Planner
 
 __all__ = ["PlannerNode", "main", "ACTUATOR_TRAJECTORY_TOPIC", "SETPOINT_TOPIC"]
 
@@ -93,7 +93,7 @@ FEEDBACK_TOPIC = "/hexapod/actuator_feedback"
 ACTUATORS = ("a1", "a2", "a3", "a4", "a5", "a6")
 MODE_NAMES = {TARGET: "TARGET", SEQUENCE: "SEQUENCE", TRAJECTORY: "TRAJECTORY", FILE: "FILE"}
 
-#: Fastest sample rate planned: the bridge's ``max_sample_rate`` (hexapod_ros/bridge/gate.py, 2000 Hz).
+#: Fastest sample rate planned: the bridge's ``max_sample_rate`` (hexapod_ros/app/bridge/gate.py, 2000 Hz).
 MAX_SAMPLE_RATE_HZ = 2000.0
 
 PARAMETERS = {

@@ -76,7 +76,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from hexapod_ros.config import ConfigError, check_ranges
+from hexapod_ros.io.config import ConfigError, check_ranges
 from hexapod_ros.io.bags import (CONTRACT_TOPICS, EVENT_TOPIC, EVENT_TYPE, IMU_TOPIC, IMU_TYPE, MEASURED_POSE_TOPIC,
                                  SAMPLE_BLOCK_TYPE, SETPOINT_TOPIC, SETUP_TOPIC, STRING_TYPE, TRIGGER_EDGE_TOPIC,
                                  TRIGGER_EDGE_TYPE, WRENCH_TOPIC, BagError, BagWriter)

@@ -28,7 +28,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from hexapod_ros.config import ConfigError, check_ranges
+from hexapod_ros.io.config import ConfigError, check_ranges
 from hexapod_ros.io.bags import SETUP_TOPIC, BagError, typestore
 from hexapod_ros.nodes.common import ParameterError, declare_parameters
 from hexapod_ros.nodes.recorder import import_message_type

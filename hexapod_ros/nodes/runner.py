@@ -10,7 +10,7 @@ starts the campaign in the background (refused while one runs); ``~/progress`` (
 step, message) reports each step and ``/diagnostics`` the state. The recorder is a node of its own (``recorder``,
 told to record ``/loadcell/saturation`` too), started before the run, as in the tank: before the first experiment
 the free space at its bag (its diagnostics' ``bag``) is checked against the campaign's expected size; after an abort
-(:mod:`hexapod_ros.runner`) the bag is closed through its ``~/stop``. A shutdown (SIGINT/SIGTERM) during a campaign
+(:mod:`hexapod_ros.nodes.campaign_runner`) the bag is closed through its ``~/stop``. A shutdown (SIGINT/SIGTERM) during a campaign
 aborts the running experiment first.
 """
 from __future__ import annotations
@@ -28,7 +28,7 @@ from std_srvs.srv import Trigger
 from hexapod_ros.io.bags import SATURATION_TOPIC
 from hexapod_ros.io.disk_space import DiskSpaceError, check_free_space, expected_bag_bytes, expected_streams
 from hexapod_ros.nodes.common import ParameterError, declare_parameters, diagnostic_status, run_node, stream_qos
-from hexapod_ros.runner import CampaignRunner, RunnerError
+from hexapod_ros.nodes.campaign_runner import CampaignRunner, RunnerError
 
 __all__ = ["RunnerNode", "main"]
 

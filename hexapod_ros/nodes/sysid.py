@@ -27,7 +27,7 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from std_msgs.msg import String
 
-from hexapod_ros.config import ConfigError, check_ranges
+from hexapod_ros.io.config import ConfigError, check_ranges
 from hexapod_ros.core.geometry import DOFS
 from hexapod_ros.nodes.common import ParameterError, declare_parameters, diagnostic_status, latched_qos, run_node
 
@@ -169,8 +169,8 @@ class SysidNode(Node):
     def run(self, bag: str, out_dir: str, delay: str):
         """Identify ``bag`` into ``out_dir``; returns (success, message, identification.json text, out_dir)."""
         from hexapod_ros.cli.sysid import run_identify
-        from hexapod_ros.config import ConfigError
-        from hexapod_ros.identification import IdentificationError
+        from hexapod_ros.io.config import ConfigError
+        from hexapod_ros.app.identification import IdentificationError
         from hexapod_ros.io.bags import BagError
         if not bag:
             return self._done(False, "no bag given (request.bag or the 'bag' parameter)", "", "", bag)

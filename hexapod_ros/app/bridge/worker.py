@@ -1,6 +1,6 @@
 """The bridge's worker thread: takes checked-to-be trajectories off the queue and drives the contour streamer.
 
-Per trajectory (each step first checks the latch of :class:`~hexapod_ros.bridge.state.BridgeState`): homed?, limit
+Per trajectory (each step first checks the latch of :class:`~hexapod_ros.app.bridge.state.BridgeState`): homed?, limit
 switches clear?, the controller's time base (its TM: the true segment time, :meth:`ContourStreamer.timebase`), the
 gate's whole check from the encoders' present position (resampled onto that segment grid), due time neither past nor
 too far ahead, the streamer's own check of the segments, pre-load, release when sample 0 is due, stream. A refusal is a
@@ -15,8 +15,8 @@ import traceback
 
 import numpy as np
 
-from hexapod_ros.bridge.gate import Gate, Refused
-from hexapod_ros.bridge.state import BridgeState, Latched
+from hexapod_ros.app.bridge.gate import Gate, Refused
+from hexapod_ros.app.bridge.state import BridgeState, Latched
 from hexapod_ros.hardware.galil import (ContourStreamer, GalilClient, GalilError, StreamAborted, TrajectoryRejected,
                                         axis_name)
 from hexapod_ros.hardware.realtime import make_realtime

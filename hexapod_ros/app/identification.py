@@ -26,7 +26,7 @@ from hexapod_ros.core.loadcell import (cg_about_datum, gravity_in_body, gravity_
 from hexapod_ros.core.lpm import LpmError, average_realizations, frm_realization, local_polynomial
 from hexapod_ros.core.matrices import damping, estimate_delay, frm_from_dynamic_mass, remove_delay, total_mass
 from hexapod_ros.io.bags import IMU_TOPIC
-from hexapod_ros.measured_input import (INPUTS, choose_input, imu_acceleration_spectrum, imu_on_grid, imu_uniform,
+from hexapod_ros.app.measured_input import (INPUTS, choose_input, imu_acceleration_spectrum, imu_on_grid, imu_uniform,
                                        measured_on_grid)
 
 __all__ = ["IdentificationError", "ExperimentData", "Identification", "identify", "identify_bag",
@@ -50,7 +50,7 @@ class ExperimentData:
     ``t_mp``, ``mp`` (k, 6), ``mp_rate``, ``mp_missing``: the measured pose (``/hexapod/measured_pose``) on its own
     uniform grid, None without one; ``t_imu0``, ``imu`` (k, 6) [specific force, angular rate] in ``imu`` axes,
     ``imu_rate``, ``imu_missing``: the ``/imu/data`` samples on their own uniform grid (sample k at
-    ``t_imu0 + k / imu_rate``, placed by the stamps: :func:`hexapod_ros.measured_input.imu_uniform`), None without.
+    ``t_imu0 + k / imu_rate``, placed by the stamps: :func:`hexapod_ros.app.measured_input.imu_uniform`), None without.
     """
 
     experiment_id: str
@@ -283,7 +283,7 @@ _INPUT_STREAM = {"measured": "measured-pose", "imu": "IMU"}
 
 def _align_with_input(ex: ExperimentData, warnings: list, requested: str | None, imu_in_platform=None):
     """``(Alignment, input, reason, the input on the record's setpoint grid or None)``: the input chosen by
-    :func:`hexapod_ros.measured_input.choose_input` (measured: poses (n, 6); imu: specific force and angular rate
+    :func:`hexapod_ros.app.measured_input.choose_input` (measured: poses (n, 6); imu: specific force and angular rate
     (n, 6)); a measured or IMU input whose lost samples leave fewer than 2 whole periods falls back to the
     commanded input, and says so."""
     al = align_experiment(ex, warnings)
@@ -412,7 +412,7 @@ def identify(experiments: list, setup, *, delay: str | float = "auto", degree: i
     taken out of the motion. ``experiment_delays``: {experiment_id: s} extra delays of single experiments (a
     diagnosis' ``trigger_jitter``), removed from each before they are combined. ``progress(done, total)`` after
     each experiment. ``input``: ``commanded``, ``measured`` or ``imu`` (None: measured where the experiment's
-    measured pose covers it, else commanded; :mod:`hexapod_ros.measured_input`); a measured or IMU input is
+    measured pose covers it, else commanded; :mod:`hexapod_ros.app.measured_input`); a measured or IMU input is
     estimated with its own noise (errors-in-variables) and is not corrected by ``servo_time_constant_s``. The IMU
     input (only when asked for) needs the set-up's ``imu_in_platform``; its samples are placed by their stamps,
     and the experiment's ``alignment`` says so (``...; /imu/data:stamps``). ``motion_delay_s``: a model's delay of
@@ -711,12 +711,12 @@ def identify_bag(path, *, setup=None, progress=None, model_effects=None, **optio
     """Read a contract bag and identify it: returns ``(Identification, setup)``.
 
     ``setup`` (a parsed :class:`hexapod_ros.io.setup.Setup`) overrides the bag's ``/hexapod/setup``.
-    ``model_effects`` (a model file's ``effects``, :func:`hexapod_ros.diagnosis.load_model_file`) corrects the
-    data first (:func:`hexapod_ros.diagnosis.corrected_inputs`); its delay replaces ``delay`` on the commanded input
+    ``model_effects`` (a model file's ``effects``, :func:`hexapod_ros.app.diagnosis.load_model_file`) corrects the
+    data first (:func:`hexapod_ros.app.diagnosis.corrected_inputs`); its delay replaces ``delay`` on the commanded input
     (``identify(motion_delay_s=...)``)."""
     experiments, setup, warnings = read_experiments(path, setup)
     if model_effects:
-        from hexapod_ros.diagnosis import corrected_inputs
+        from hexapod_ros.app.diagnosis import corrected_inputs
         experiments, setup, extra = corrected_inputs(experiments, setup, model_effects)
         options.update(extra)
         warnings.append(f"corrected by the model's effects {sorted(model_effects)} before estimating")

@@ -1,8 +1,8 @@
 """The Galil bridge's logic without ROS: the re-check of every trajectory (:mod:`.gate`), the latched state
 machine (:mod:`.state`), the worker that drives the contour streamer (:mod:`.worker`) and the bridge that holds
 them and the controller links together (:mod:`.bridge`). The ROS node ``nodes/galil_bridge.py`` is a thin shell."""
-from hexapod_ros.bridge.bridge import GalilBridge
-from hexapod_ros.bridge.gate import Checked, Gate, Refused, Request
-from hexapod_ros.bridge.state import BridgeState, Latched, StopFlag
+from hexapod_ros.app.bridge.bridge import GalilBridge
+from hexapod_ros.app.bridge.gate import Checked, Gate, Refused, Request
+from hexapod_ros.app.bridge.state import BridgeState, Latched, StopFlag
 
 __all__ = ["GalilBridge", "Gate", "Request", "Checked", "Refused", "BridgeState", "Latched", "StopFlag"]

@@ -3,7 +3,7 @@ platform played, from the fake IMU of the live rig (:class:`hexapod_ros.hardware
 noise and bias, data sheet BST-BMI088-DS001 section 1) on its own sample clock.
 
 The truth fed to the fake IMU is the poses the wrench of the campaign follows (the commanded poses, or the true
-poses of :class:`hexapod_ros.servo_playback.ServoPlayback` with ``--measured``), on a uniform grid at the design's
+poses of :class:`hexapod_ros.app.servo_playback.ServoPlayback` with ``--measured``), on a uniform grid at the design's
 setpoint rate counted from the campaign's clock origin, home (at rest) between experiments. They are turned into
 actuator lengths (inverse kinematics), the fake controller's truth format, and the fake IMU does the rest: forward
 kinematics, 9-point Fornberg derivatives at the truth's samples, the rigid-body equations of
@@ -23,7 +23,7 @@ import numpy as np
 from hexapod_ros.core.geometry import load_hexapod
 from hexapod_ros.core.kinematics import Datum, inverse_kinematics
 from hexapod_ros.hardware.imu import BMI088_NOISE, FakeImu, ImuConfigError
-from hexapod_ros.measured_input import lagrange4
+from hexapod_ros.app.measured_input import lagrange4
 
 __all__ = ["ImuPlayback", "DEFAULT_IMU_RATE"]
 

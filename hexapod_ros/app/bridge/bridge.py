@@ -21,9 +21,9 @@ import time
 
 import numpy as np
 
-from hexapod_ros.bridge.gate import Gate, Refused, Request
-from hexapod_ros.bridge.state import BridgeState
-from hexapod_ros.bridge.worker import Worker, limit_text
+from hexapod_ros.app.bridge.gate import Gate, Refused, Request
+from hexapod_ros.app.bridge.state import BridgeState
+from hexapod_ros.app.bridge.worker import Worker, limit_text
 from hexapod_ros.hardware.galil import ALL, QUEUE_AHEAD_S, ContourStreamer, GalilClient, GalilError
 
 from hexapod_ros.hardware.galil_protection import Protection

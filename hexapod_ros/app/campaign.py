@@ -34,10 +34,10 @@ def simulate_campaign(design: Design, setup_text: str, model: TwinModel, out, *,
 
     ``wrench_rate`` (default: the setpoint rate) and ``wrench_phase_s`` (the wrench clock's offset, a fraction of
     its sample period) let the two streams differ as the contract allows. ``seed`` seeds the noise. ``motion``
-    (e.g. :class:`hexapod_ros.servo_playback.ServoPlayback`): ``motion(writer, eid, poses, fs, trigger_ns)``
+    (e.g. :class:`hexapod_ros.app.servo_playback.ServoPlayback`): ``motion(writer, eid, poses, fs, trigger_ns)``
     records the measured motion and returns the poses the platform really played (the wrench follows them); with
     it, each experiment also gets its TriggerEdge on the wrench's own clock. ``imu`` (e.g.
-    :class:`hexapod_ros.imu_playback.ImuPlayback`): ``imu(writer, until_ns, trigger_ns, played, fs)`` records
+    :class:`hexapod_ros.app.imu_playback.ImuPlayback`): ``imu(writer, until_ns, trigger_ns, played, fs)`` records
     ``/imu/data`` up to the end of each experiment's window for the poses played. Returns the bag's directory.
     """
     s = design.spec

@@ -26,11 +26,11 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from hexapod_ros.config import ConfigError
+from hexapod_ros.io.config import ConfigError
 from hexapod_ros.core import diagnosis as core
 from hexapod_ros.core.loadcell import wrench_transform_matrix
 from hexapod_ros.core.twin import PeriodicCommand, TwinModel, untared_rest_reading
-from hexapod_ros.identification import ExperimentData, IdentificationError, align_experiment, read_experiments
+from hexapod_ros.app.identification import ExperimentData, IdentificationError, align_experiment, read_experiments
 
 __all__ = ["experiment_periods", "diagnose_bag", "diagnosis_json", "load_model_file", "write_model_file",
            "correct_wrench", "corrected_inputs", "MODEL_KIND"]

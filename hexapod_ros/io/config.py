@@ -27,8 +27,8 @@ class ConfigError(ValueError):
 
 def config_dir() -> Path:
     """The ``config/`` folder of the source tree, or the installed share folder under colcon."""
-    here = Path(__file__).resolve().parent
-    for cand in (here.parent / "config", here.parent.parent / "share" / "hexapod_ros" / "config"):
+    package = Path(__file__).resolve().parents[1]
+    for cand in (package.parent / "config", package.parent.parent / "share" / "hexapod_ros" / "config"):
         if cand.is_dir():
             return cand
     try:  # installed by colcon: <prefix>/share/hexapod_ros/config

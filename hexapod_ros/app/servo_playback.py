@@ -25,7 +25,7 @@ from hexapod_ros.core.kinematics import Datum, forward_kinematics, inverse_kinem
 from hexapod_ros.hardware.fake_galil import AxisModel
 from hexapod_ros.hardware.galil_timebase import servo_period_s
 from hexapod_ros.io import bags
-from hexapod_ros.measured_input import lagrange4
+from hexapod_ros.app.measured_input import lagrange4
 
 __all__ = ["ServoPlayback"]
 

@@ -1,0 +1,119 @@
+"""The contract's names: topics, message types, channels, units, frames, DOF names and each topic's QoS.
+
+The one place these are spelled (``docs/contract.md`` is the contract itself). It sits below every layer and imports
+nothing of the project and no rclpy: QoS is plain data here; :func:`hexapod_ros.nodes.common.qos` makes the rclpy
+profile of it. Extend it, never rename: offline tools read bags recorded with these names.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+# ---------------------------------------------------------------------------------------------------- DOF names
+#: the six degrees of freedom, in the order of every 6-vector and 6 x 6 matrix (surge, sway, heave, roll, pitch, yaw)
+DOFS = ("x", "y", "z", "roll", "pitch", "yaw")
+
+# --------------------------------------------------------------------------------------------------------- frames
+SETPOINT_FRAME = "base"
+WRENCH_FRAME = "load_cell"
+IMU_FRAME = "imu"
+
+# ------------------------------------------------------------------------------------------------------- channels
+SETPOINT_CHANNELS = DOFS
+SETPOINT_UNITS = ("m", "m", "m", "rad", "rad", "rad")
+WRENCH_CHANNELS = ("fx", "fy", "fz", "tx", "ty", "tz")
+WRENCH_UNITS = ("N", "N", "N", "N.m", "N.m", "N.m")
+#: the DAQ's six strain-gauge channels (``/loadcell/raw``), volts
+GAUGE_CHANNELS = ("g0", "g1", "g2", "g3", "g4", "g5")
+GAUGE_UNITS = ("V",) * 6
+#: the per-sample saturation flag (``/loadcell/saturation``): 1 where any gauge was at its range
+SATURATION_CHANNELS = ("saturated",)
+SATURATION_UNITS = ("1",)
+#: actuator lengths (``/hexapod/actuator_feedback``, ``/fake/actuator_truth``), metres
+ACTUATOR_CHANNELS = ("a1", "a2", "a3", "a4", "a5", "a6")
+ACTUATOR_UNITS = ("m",) * 6
+
+# --------------------------------------------------------------------------------------------------- event kinds
+START, TRIGGER, END, ABORT = 0, 1, 2, 3
+KIND_NAMES = {START: "START", TRIGGER: "TRIGGER", END: "END", ABORT: "ABORT"}
+
+# ----------------------------------------------------------------------------------------------- message types
+STRING_TYPE = "std_msgs/msg/String"
+EVENT_TYPE = "hexapod_msgs/msg/ExperimentEvent"
+SAMPLE_BLOCK_TYPE = "hexapod_msgs/msg/SampleBlock"
+ACTUATOR_TRAJECTORY_TYPE = "hexapod_msgs/msg/ActuatorTrajectory"
+TRIGGER_EDGE_TYPE = "hexapod_msgs/msg/TriggerEdge"
+IMU_TYPE = "sensor_msgs/msg/Imu"
+DIAGNOSTICS_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
+
+# ------------------------------------------------------------------------------------------------- bag topics
+SETUP_TOPIC = "/hexapod/setup"
+EVENT_TOPIC = "/hexapod/experiment"
+SETPOINT_TOPIC = "/hexapod/setpoint"
+WRENCH_TOPIC = "/loadcell/wrench"
+#: the four topics every bag has (CONTRACT.md, "Bag layout")
+CONTRACT_TOPICS = (SETUP_TOPIC, EVENT_TOPIC, SETPOINT_TOPIC, WRENCH_TOPIC)
+#: optional (additive): the load cell's per-sample saturation flag, aligned with WRENCH_TOPIC by first_index
+SATURATION_TOPIC = "/loadcell/saturation"
+#: optional (contract v2, "Optional topics"): trigger edges in a device's sample clock, the measured motion, an IMU
+TRIGGER_EDGE_TOPIC = "/hexapod/trigger_edge"
+MEASURED_POSE_TOPIC = "/hexapod/measured_pose"
+IMU_TOPIC = "/imu/data"
+#: the type of each contract topic
+TOPIC_TYPES = {SETUP_TOPIC: STRING_TYPE, EVENT_TOPIC: EVENT_TYPE, SETPOINT_TOPIC: SAMPLE_BLOCK_TYPE,
+               WRENCH_TOPIC: SAMPLE_BLOCK_TYPE, SATURATION_TOPIC: SAMPLE_BLOCK_TYPE,
+               TRIGGER_EDGE_TOPIC: TRIGGER_EDGE_TYPE, MEASURED_POSE_TOPIC: SAMPLE_BLOCK_TYPE, IMU_TOPIC: IMU_TYPE}
+
+# ------------------------------------------------------------------------------------------- the graph's topics
+#: the DAQ's gauge voltages, before the calibration matrix
+RAW_TOPIC = "/loadcell/raw"
+#: the planner's checked joint-space trajectory for the Galil bridge
+ACTUATOR_TRAJECTORY_TOPIC = "/hexapod/actuator_trajectory"
+#: the bridge's actuator positions read back from the controller
+FEEDBACK_TOPIC = "/hexapod/actuator_feedback"
+#: the bridge's state (JSON String); the bridge's node name is ``galil_bridge``
+BRIDGE_STATUS_TOPIC = "/galil_bridge/status"
+DIAGNOSTICS_TOPIC = "/diagnostics"
+JOINT_STATES_TOPIC = "/joint_states"
+#: the fake rig only (hardware/fake_timeline.py): true actuator lengths per servo sample, the trigger output's edges
+TRUTH_TOPIC = "/fake/actuator_truth"
+TRIGGER_LINE_TOPIC = "/fake/trigger_line"
+
+#: keys of ``design_json`` the contract requires (CONTRACT.md, "The excitation design")
+REQUIRED_DESIGN_KEYS = ("experiment", "realization", "sample_rate", "period_samples", "periods", "ramp_in_s",
+                        "ramp_out_s", "excited_lines", "dofs")
+
+
+# ------------------------------------------------------------------------------------------------------------ QoS
+@dataclass(frozen=True)
+class TopicQos:
+    """A topic's QoS as data: always reliable and keep-last; ``transient_local`` keeps the last ``depth`` messages
+    for subscribers that join later."""
+
+    depth: int
+    transient_local: bool = False
+
+
+#: latched: the last value waits for late joiners (setup, planned trajectory, trigger edges)
+LATCHED = TopicQos(1, transient_local=True)
+#: a data stream that must not drop blocks
+STREAM = TopicQos(1000)
+#: requests, events and status at a low rate
+EVENTS = TopicQos(100)
+
+#: each topic's QoS on the live graph (the recorder subscribes with what the publishers offer)
+QOS = {
+    SETUP_TOPIC: LATCHED,
+    EVENT_TOPIC: EVENTS,
+    SETPOINT_TOPIC: STREAM,
+    WRENCH_TOPIC: STREAM,
+    SATURATION_TOPIC: STREAM,
+    TRIGGER_EDGE_TOPIC: TopicQos(100, transient_local=True),
+    MEASURED_POSE_TOPIC: STREAM,
+    IMU_TOPIC: TopicQos(5000),
+    RAW_TOPIC: STREAM,
+    ACTUATOR_TRAJECTORY_TOPIC: LATCHED,
+    FEEDBACK_TOPIC: STREAM,
+    BRIDGE_STATUS_TOPIC: EVENTS,
+    TRUTH_TOPIC: STREAM,
+    TRIGGER_LINE_TOPIC: EVENTS,
+}
