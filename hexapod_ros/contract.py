@@ -77,6 +77,8 @@ JOINT_STATES_TOPIC = "/joint_states"
 #: the fake rig only (hardware/fake_timeline.py): true actuator lengths per servo sample, the trigger output's edges
 TRUTH_TOPIC = "/fake/actuator_truth"
 TRIGGER_LINE_TOPIC = "/fake/trigger_line"
+#: the fake controller's servo clock, as the ``stream`` of a ``/fake/trigger_line`` TriggerEdge
+SERVO_STREAM = "/fake/galil_servo"
 
 #: keys of ``design_json`` the contract requires (CONTRACT.md, "The excitation design")
 REQUIRED_DESIGN_KEYS = ("experiment", "realization", "sample_rate", "period_samples", "periods", "ramp_in_s",

@@ -19,11 +19,9 @@ from __future__ import annotations
 
 import time
 
-__all__ = ["TRUTH_TOPIC", "TRIGGER_LINE_TOPIC", "SERVO_STREAM", "now_ns"]
+from hexapod_ros.contract import SERVO_STREAM, TRIGGER_LINE_TOPIC, TRUTH_TOPIC  # noqa: F401  (re-exported for now)
 
-TRUTH_TOPIC = "/fake/actuator_truth"
-TRIGGER_LINE_TOPIC = "/fake/trigger_line"
-SERVO_STREAM = "/fake/galil_servo"
+__all__ = ["now_ns"]
 
 
 def now_ns() -> int:

@@ -8,7 +8,9 @@ Nothing here knows about planning or hardware; each helper is a few lines that e
 - :func:`stamp_at`: a ``builtin_interfaces/Time`` some seconds after a time in nanoseconds.
 - :func:`make_sample_block`, :func:`parse_sample_block`: build and validate ``hexapod_msgs/SampleBlock`` messages
   (CONTRACT.md), the data as an (N, channels) numpy array.
-- :func:`diagnostic_status`: a ``diagnostic_msgs/DiagnosticStatus`` from a dict of key-values.
+- :func:`diagnostic_status`: a ``diagnostic_msgs/DiagnosticStatus`` from a dict of key-values; :class:`Diagnostics`
+  publishes one on ``/diagnostics``.
+- :func:`qos`: the rclpy profile of a contract topic's QoS.
 - :func:`run_node`: the body of a node's ``main()`` (init, spin, clean shutdown on Ctrl-C or external shutdown).
 """
 from __future__ import annotations
@@ -22,22 +24,21 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 import rclpy
 from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
-from hexapod_msgs.msg import SampleBlock, TriggerEdge
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from hexapod_msgs.msg import SampleBlock
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from hexapod_ros.app.bridge.gate import ACTUATORS
-from hexapod_ros.hardware.fake_timeline import SERVO_STREAM, TRIGGER_LINE_TOPIC, TRUTH_TOPIC
+from hexapod_ros.contract import DIAGNOSTICS_TOPIC, QOS, SETPOINT_CHANNELS, SETPOINT_UNITS, TopicQos
 
 __all__ = ["ParameterError", "SampleBlockError", "declare_parameters", "latched_qos", "stream_qos", "stamp_at",
            "make_sample_block", "parse_sample_block", "diagnostic_status", "as_float64_array", "run_node",
-           "POSE_CHANNELS", "POSE_UNITS"]
+           "POSE_CHANNELS", "POSE_UNITS", "qos", "Diagnostics"]
 
-POSE_CHANNELS = ("x", "y", "z", "roll", "pitch", "yaw")
-POSE_UNITS = ("m", "m", "m", "rad", "rad", "rad")
+#: a pose SampleBlock's channels and units (the contract's setpoint channels)
+POSE_CHANNELS, POSE_UNITS = SETPOINT_CHANNELS, SETPOINT_UNITS
 
 
 class ParameterError(ValueError):
@@ -80,6 +81,12 @@ def stream_qos(depth: int = 1000, transient_local: bool = False) -> QoSProfile:
     """Reliable, keep-last ``depth``: for data streams that must not drop blocks (and for requests)."""
     return QoSProfile(depth=depth, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL if transient_local else DurabilityPolicy.VOLATILE)
+
+
+def qos(topic: str | TopicQos) -> QoSProfile:
+    """The rclpy profile of a contract topic's QoS (:data:`hexapod_ros.contract.QOS`) or of a ``TopicQos``."""
+    q = topic if isinstance(topic, TopicQos) else QOS[topic]
+    return stream_qos(q.depth, transient_local=q.transient_local)
 
 
 # ------------------------------------------------------------------------------------------------------- stamps
@@ -170,6 +177,21 @@ def diagnostic_status(name: str, hardware_id: str, level: str, message: str, val
                             values=[KeyValue(key=str(k), value=text(v)) for k, v in values.items()])
 
 
+class Diagnostics:
+    """A node's ``/diagnostics`` publisher: :meth:`publish` sends one status (see :func:`diagnostic_status`)
+    stamped with the node's clock."""
+
+    def __init__(self, node, name: str, hardware_id: str):
+        self.node, self.name, self.hardware_id = node, name, hardware_id
+        self._pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
+
+    def publish(self, level: str, message: str, values: Mapping[str, Any], hardware_id: str | None = None) -> None:
+        arr = DiagnosticArray()
+        arr.header.stamp = self.node.get_clock().now().to_msg()
+        arr.status = [diagnostic_status(self.name, hardware_id or self.hardware_id, level, message, values)]
+        self._pub.publish(arr)
+
+
 # --------------------------------------------------------------------------------------------------------- main
 def run_node(make_node: Callable[[], Any], args=None, *, threads: int = 2) -> int:
     """Init rclpy, build the node with ``make_node()``, spin it until Ctrl-C or shutdown, clean up.
@@ -204,54 +226,3 @@ def run_node(make_node: Callable[[], Any], args=None, *, threads: int = 2) -> in
             status = status or int(getattr(node, "exit_status", 0) or 0)
         rclpy.try_shutdown()
     return status
-
-
-class FakeTruth:
-    """Publishes a fake controller's true actuator lengths on ``/fake/actuator_truth`` as :mod:`~hexapod_ros.
-    hardware.fake_timeline` specifies (fake hardware only): SampleBlock a1..a6 (m), every servo sample,
-    ``first_index`` = the fake's servo sample of the first row, ``sample_rate`` = 1 / its true servo period
-    (1024.0 Hz at TM 1000), ``header.stamp`` = CLOCK_MONOTONIC time of that sample (``FakeGalil.
-    servo_sample_time_ns``), never the time a timer ran. Each call publishes what was simulated since the last
-    (``FakeGalil.truth_log``, O(new samples)); samples the fake's log dropped meanwhile show as a jump in
-    ``first_index``, never re-based."""
-
-    def __init__(self, node, fake, period_s: float = 0.05, callback_group=None):
-        if getattr(fake, "log_every", 1) != 1:
-            raise ValueError(f"FakeTruth: the fake logs every {fake.log_every} servo samples; the truth topic carries "
-                             "every servo sample (log_every 1)")
-        self.fake = fake
-        self._since = None  # the last servo sample published
-        self._pub = node.create_publisher(SampleBlock, TRUTH_TOPIC, stream_qos(1000))
-        node.create_timer(period_s, self.publish, callback_group=callback_group)
-
-    def publish(self) -> None:
-        first, L = self.fake.truth_log(self._since)
-        if L.shape[0] == 0:
-            return
-        self._since = first + L.shape[0] - 1
-        ns = self.fake.servo_sample_time_ns(first)
-        self._pub.publish(make_sample_block(Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000), "base",
-                                            1.0 / self.fake.servo_period_s, ACTUATORS, ["m"] * 6, first, L))
-
-
-class FakeTriggerLine:
-    """The wire from a fake controller's trigger output to the fake DAQ's edge counter: every rising edge of output
-    ``bit`` (``FakeGalil.output_edges``) on ``/fake/trigger_line`` as :mod:`~hexapod_ros.hardware.fake_timeline`
-    specifies, stamped with its servo sample's CLOCK_MONOTONIC time (never when the timer ran). Fake hardware only."""
-
-    def __init__(self, node, fake, bit: int = 1, period_s: float = 0.01, callback_group=None):
-        self.fake, self.bit, self._seen = fake, int(bit), 0
-        self._pub = node.create_publisher(TriggerEdge, TRIGGER_LINE_TOPIC, stream_qos(100))
-        node.create_timer(period_s, self.publish, callback_group=callback_group)
-
-    def publish(self) -> None:
-        edges = self.fake.output_edges
-        new, self._seen = edges[self._seen:len(edges)], len(edges)
-        for bit, sample in new:
-            if bit != self.bit:
-                continue
-            ns = self.fake.servo_sample_time_ns(sample)
-            m = TriggerEdge()
-            m.header.stamp.sec, m.header.stamp.nanosec = ns // 1_000_000_000, ns % 1_000_000_000
-            m.experiment_id, m.stream, m.sample_index, m.fraction = "", SERVO_STREAM, int(sample), 0.0
-            self._pub.publish(m)

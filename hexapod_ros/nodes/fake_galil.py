@@ -26,7 +26,8 @@ from hexapod_ros.io.config import ConfigError
 from hexapod_ros.core.geometry import load_hexapod
 from hexapod_ros.hardware.fake_galil import FakeGalil
 from hexapod_ros.hardware.realtime import make_realtime
-from hexapod_ros.nodes.common import FakeTriggerLine, FakeTruth, ParameterError, declare_parameters, run_node
+from hexapod_ros.nodes.common import ParameterError, declare_parameters, run_node
+from hexapod_ros.nodes.fake_rig import FakeTriggerLine, FakeTruth
 
 __all__ = ["FakeGalilNode", "main"]
 

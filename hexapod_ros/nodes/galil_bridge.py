@@ -54,7 +54,8 @@ from hexapod_ros.hardware.twin_source import TRUTH_TOPIC
 from hexapod_ros.io.bags import (EVENT_TOPIC, MEASURED_POSE_TOPIC, SETPOINT_CHANNELS, SETPOINT_FRAME, SETPOINT_UNITS,
                                  TRIGGER_EDGE_TOPIC)
 from hexapod_ros.io.setup import check_setup_matches, load_setup
-from hexapod_ros.nodes.common import (FakeTriggerLine, FakeTruth, ParameterError, declare_parameters,
+from hexapod_ros.nodes.fake_rig import FakeTriggerLine, FakeTruth
+from hexapod_ros.nodes.common import (ParameterError, declare_parameters,
                                       diagnostic_status, latched_qos,
                                       make_sample_block, run_node, stamp_at, stream_qos)
 
