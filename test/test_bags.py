@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from hexapod_ros.io import bags as B
+from hexapod_ros.io.bags.recording import _TOPIC_TYPES
 
 T0 = 1_700_000_000 * B._NS
 SP_RATE, WR_RATE = 1000.0, 500.0
@@ -289,7 +290,7 @@ def test_bag_of_rosbags_plain_writer(tmp_path):
     out = []
     trig = T0 + B._NS
     with Writer(tmp_path / "plain", version=9, storage_plugin=StoragePlugin.MCAP) as w:
-        c = {t: w.add_connection(t, ty, typestore=ts) for t, ty in B._TOPIC_TYPES.items()}
+        c = {t: w.add_connection(t, ty, typestore=ts) for t, ty in _TOPIC_TYPES.items()}
         w.write(c[B.SETUP_TOPIC], T0, ts.serialize_cdr(T["std_msgs/msg/String"](data="a: 1"), B.STRING_TYPE))
         for k, ns in ((B.START, T0 + 1), (B.TRIGGER, trig), (B.END, trig + B._NS)):
             m = T[B.EVENT_TYPE](header=header(ns), experiment_id="only", kind=k,

@@ -14,7 +14,10 @@ from __future__ import annotations
 import argparse
 import sys
 
+from rclpy.parameter import Parameter
+
 from hexapod_ros.cli.errors import Parser, check_in_path, number, run
+from hexapod_ros.nodes.replay import run_replay
 
 __all__ = ["main", "build_parser"]
 
@@ -46,9 +49,6 @@ def main(argv=None) -> int:
 
 def _replay(a, ros_args) -> int:
     check_in_path(a.bag, "bag", directory_ok=True)
-    from rclpy.parameter import Parameter
-
-    from hexapod_ros.nodes.replay import run_replay
     params = [Parameter("bag", value=a.bag), Parameter("rate", value=float(a.rate)),
               Parameter("loop", value=bool(a.loop)), Parameter("delay_s", value=float(a.delay)),
               Parameter("wait_subscribers_s", value=float(a.wait_subscribers)),

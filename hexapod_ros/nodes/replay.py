@@ -8,12 +8,8 @@ deserialized or re-stamped, so the header stamps are the recorded ones. Messages
 is due ``(log_time_k - log_time_0) / rate`` after the start (``rate`` 0: as fast as possible). QoS per topic: the
 offered QoS profiles stored in the bag's metadata (reliable unless one was best effort; transient local when all
 were, and always for ``/hexapod/setup``), keep last ``max(depth, queue_depth)``; a transient-local topic keeps its
-last messages for late subscribers while the node lives. Before exiting, the node waits (``ack_timeout_s``) until
-every reliable message was acknowledged by the subscribers.
-
-Parameters: ``bag``, ``rate`` (1.0), ``topics`` (string array, default all), ``loop``, ``delay_s`` (wait before the
-first message), ``wait_subscribers_s`` (wait up to that long until every topic has a subscriber), ``queue_depth``,
-``ack_timeout_s``, ``progress`` (a line on stderr every second).
+last messages for late subscribers while the node lives (:func:`hexapod_ros.nodes.bag_qos.publisher_qos`). Before
+exiting, the node waits (``ack_timeout_s``) until every reliable message was acknowledged by the subscribers.
 """
 from __future__ import annotations
 
@@ -22,16 +18,16 @@ import threading
 import time
 from dataclasses import dataclass
 
+import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from hexapod_ros.io.bags import BagError, open_reader, typestore
 from hexapod_ros.io.config import ConfigError, check_ranges
-from hexapod_ros.io.bags import SETUP_TOPIC, BagError, typestore
+from hexapod_ros.nodes.bag_qos import import_message_type, publisher_qos
 from hexapod_ros.nodes.common import ParameterError, declare_parameters
-from hexapod_ros.nodes.recorder import import_message_type
 
 __all__ = ["ReplayNode", "ReplayStats", "open_bag", "main"]
 
@@ -65,24 +61,10 @@ def open_bag(path):
     """An opened reader on a bag directory or .mcap, as ``read_bag`` opens it (``bags.open_reader``: a bag cut
     short is read up to its last complete chunk, with a warning on stderr); :class:`BagError` naming the bag
     otherwise."""
-    from hexapod_ros.io import bags
-
-    reader, warnings = bags.open_reader(path, typestore())
+    reader, warnings = open_reader(path, typestore())
     for w in warnings:
         print(f"warning: {w}", file=sys.stderr)
     return reader
-
-
-def _publisher_qos(topic: str, offered, depth: int) -> QoSProfile:
-    from rosbags.interfaces import QosDurability, QosReliability
-    offered = list(offered or [])
-    best_effort = any(q.reliability == QosReliability.BEST_EFFORT for q in offered)
-    latched = topic == SETUP_TOPIC or (offered and all(q.durability == QosDurability.TRANSIENT_LOCAL
-                                                       for q in offered))
-    depth = max([int(depth)] + [int(q.depth) for q in offered])
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
-                      reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
 
 class ReplayNode(Node):
@@ -123,7 +105,7 @@ class ReplayNode(Node):
                     self.get_logger().warning(f"{c.topic}: {exc}: not replayed")
                     continue
                 offered = getattr(getattr(c, "ext", None), "offered_qos_profiles", [])
-                qos = _publisher_qos(c.topic, offered, self.p["queue_depth"])
+                qos = publisher_qos(c.topic, offered, self.p["queue_depth"])
                 self.publishers_by_topic[c.topic] = self.create_publisher(cls, c.topic, qos)
             self.connections.append(c)
         if not self.connections:
@@ -206,8 +188,6 @@ def _progress_line(st: ReplayStats) -> None:
 def run_replay(args=None, parameter_overrides=None, *, name="replay") -> int:
     """Init rclpy, replay, shut down. 0 done (or interrupted with ``loop``), 2 bad bag or parameters, 130
     interrupted before the end of a pass."""
-    import rclpy
-
     rclpy.init(args=args)
     node = None
     try:
