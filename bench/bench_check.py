@@ -18,9 +18,9 @@ import time
 
 import numpy as np
 
-from hexapod_ros.core.clearance import load_or_build, table_for_hexapod
+from hexapod_ros.io.clearance_file import load_or_build, table_for_hexapod
 from hexapod_ros.core.dynamics import Payload
-from hexapod_ros.core.geometry import load_hexapod
+from hexapod_ros.io.hexapod_file import load_hexapod
 from hexapod_ros.core.kinematics import Datum, forward_kinematics, inverse_kinematics
 from hexapod_ros.core.limits import check_trajectory
 from hexapod_ros.core.motion import minimum_jerk

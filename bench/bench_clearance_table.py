@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Benchmark of the yoke clearance table (paper, Joint Kinematics / figure 3): hexapod_ros/core/clearance.py.
+"""Benchmark of the yoke clearance table (paper, Joint Kinematics / figure 3): hexapod_ros/core/clearance/.
 
 Builds the table at the paper's 0.1 degree step (901 x 901 nodes) with the progress bar, then reports:
 - the build time and FCL calls per node;
@@ -26,9 +26,11 @@ import numpy as np
 
 try:
     from hexapod_ros.core import clearance as C
+    from hexapod_ros.io import clearance_file as CF
 except ImportError:  # run from a source tree without the package installed
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     from hexapod_ros.core import clearance as C
+    from hexapod_ros.io import clearance_file as CF
 
 DEG = math.pi / 180.0
 
@@ -110,8 +112,8 @@ def main(argv=None) -> int:
         print("contact: none in the table")
 
     if args.save:
-        folder = C.default_cache_dir()
-        path = table.save(folder / f"yoke_clearance_{table.key}.npz")
+        folder = CF.default_cache_dir()
+        path = CF.save_table(table, folder / f"yoke_clearance_{table.key}.npz")
         print(f"saved {path}")
     print(f"table_build_s={build_s:.1f} lookups_per_s={lps:.3g}")
     return 0

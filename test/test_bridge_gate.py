@@ -11,7 +11,8 @@ from hypothesis import strategies as st
 
 from hexapod_ros.app.bridge.gate import ACTUATORS, Gate, Refused, Request
 from hexapod_ros.core.kinematics import Datum, inverse_kinematics
-from hexapod_ros.core.limits import _block, check_trajectory
+from hexapod_ros.core.limits import check_trajectory
+from hexapod_ros.core.limits.motions import _block
 from hexapod_ros.hardware.fake_galil import FakeGalil
 from hexapod_ros.hardware.galil import ContourStreamer, GalilClient
 

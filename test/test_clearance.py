@@ -1,4 +1,4 @@
-"""Tests of the yoke clearance table (paper, Joint Kinematics / figure 3): hexapod_ros/core/clearance.py.
+"""Tests of the yoke clearance table (paper, Joint Kinematics / figure 3): hexapod_ros/core/clearance/ and io/clearance_file.py.
 
 The tables here use coarse grids (1 and 2 degrees, and 0.5 degree once) so that the whole file runs in seconds; the
 paper's 0.1 degree table is exercised by bench/bench_clearance_table.py.
@@ -8,12 +8,14 @@ from __future__ import annotations
 import math
 import os
 
+import fcl
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hexapod_ros.core import clearance as C
+from hexapod_ros.io import clearance_file as CF
 
 DEG = math.pi / 180.0
 
@@ -155,12 +157,12 @@ def test_clearance_direct_shapes_and_nan(geom):
 
 # --------------------------------------------------------------------------------------------- (4) cache
 def test_load_or_build_caches(tmp_path, geom):
-    t1 = C.load_or_build(geom, step_deg=2.0, cache_dir=tmp_path, progress=False)
+    t1 = CF.load_or_build(geom, step_deg=2.0, cache_dir=tmp_path, progress=False)
     assert t1.built
     assert t1.path is not None and t1.path.is_file()
     assert t1.path.parent == tmp_path and t1.key in t1.path.name
     mtime = t1.path.stat().st_mtime_ns
-    t2 = C.load_or_build(geom, step_deg=2.0, cache_dir=tmp_path, progress=False)
+    t2 = CF.load_or_build(geom, step_deg=2.0, cache_dir=tmp_path, progress=False)
     assert not t2.built
     np.testing.assert_array_equal(t2.values, t1.values)
     assert t2.key == t1.key and t2.step_rad == t1.step_rad
@@ -184,9 +186,9 @@ def test_keys(geom):
 
 
 def test_different_geometry_gets_its_own_file(tmp_path, geom):
-    t1 = C.load_or_build(geom, step_deg=3.0, cache_dir=tmp_path, progress=False)
+    t1 = CF.load_or_build(geom, step_deg=3.0, cache_dir=tmp_path, progress=False)
     other = C.YokeGeometry.from_mapping({"pin_height": 0.036})
-    t2 = C.load_or_build(other, step_deg=3.0, cache_dir=tmp_path, progress=False)
+    t2 = CF.load_or_build(other, step_deg=3.0, cache_dir=tmp_path, progress=False)
     assert t2.built and t2.path != t1.path and t2.key != t1.key
     assert not np.array_equal(t1.values, t2.values)
 
@@ -195,48 +197,48 @@ def test_unwritable_cache_still_gives_a_table(tmp_path, geom):
     blocker = tmp_path / "not_a_folder"
     blocker.write_text("a file where the cache folder should be")  # unwritable even for root
     with pytest.warns(RuntimeWarning, match="not cached"):
-        t = C.load_or_build(geom, step_deg=3.0, cache_dir=blocker, progress=False)
+        t = CF.load_or_build(geom, step_deg=3.0, cache_dir=blocker, progress=False)
     assert t.built and t.path is None
     assert t.values.shape == (31, 31)
 
 
 def test_cache_dir_from_environment(tmp_path, monkeypatch, geom):
     monkeypatch.setenv("HEXAPOD_CACHE", str(tmp_path / "envcache"))
-    assert C.default_cache_dir() == tmp_path / "envcache"
-    t = C.load_or_build(geom, step_deg=3.0, progress=False)
+    assert CF.default_cache_dir() == tmp_path / "envcache"
+    t = CF.load_or_build(geom, step_deg=3.0, progress=False)
     assert t.path.parent == tmp_path / "envcache"
     monkeypatch.delenv("HEXAPOD_CACHE")
-    assert C.default_cache_dir() == C.Path.home() / ".cache" / "hexapod_ros"
+    assert CF.default_cache_dir() == CF.Path.home() / ".cache" / "hexapod_ros"
 
 
 def test_stale_or_broken_cache_file_is_rebuilt(tmp_path, geom):
-    t1 = C.load_or_build(geom, step_deg=3.0, cache_dir=tmp_path, progress=False)
+    t1 = CF.load_or_build(geom, step_deg=3.0, cache_dir=tmp_path, progress=False)
     # a table for another geometry saved under this key's name: the stored key does not match
     other = C.build_table({"pin_height": 0.036}, step_deg=3.0, progress=False)
-    other.save(t1.path)
+    CF.save_table(other, t1.path)
     with pytest.raises(ValueError, match="does not match"):
-        C.ClearanceTable.load(t1.path, expected_key=t1.key)
-    t2 = C.load_or_build(geom, step_deg=3.0, cache_dir=tmp_path, progress=False)
+        CF.load_table(t1.path, expected_key=t1.key)
+    t2 = CF.load_or_build(geom, step_deg=3.0, cache_dir=tmp_path, progress=False)
     assert t2.built
     np.testing.assert_array_equal(t2.values, t1.values)
     # a truncated file
     t1.path.write_bytes(t1.path.read_bytes()[:100])
     with pytest.raises(ValueError, match="not a clearance table"):
-        C.ClearanceTable.load(t1.path)
-    t3 = C.load_or_build(geom, step_deg=3.0, cache_dir=tmp_path, progress=False)
+        CF.load_table(t1.path)
+    t3 = CF.load_or_build(geom, step_deg=3.0, cache_dir=tmp_path, progress=False)
     assert t3.built
-    assert not C.load_or_build(geom, step_deg=3.0, cache_dir=tmp_path, progress=False).built
+    assert not CF.load_or_build(geom, step_deg=3.0, cache_dir=tmp_path, progress=False).built
 
 
 def test_tampered_file_is_refused(tmp_path, geom):
     t = C.build_table(geom, step_deg=3.0, progress=False)
-    path = t.save(tmp_path / "t.npz")
+    path = CF.save_table(t, tmp_path / "t.npz")
     with np.load(path) as z:
         data = {k: z[k] for k in z.files}
     data["step_deg"] = np.float64(1.0)  # the stored key no longer matches the stored grid
     np.savez(path, **data)
     with pytest.raises(ValueError, match="does not match"):
-        C.ClearanceTable.load(path)
+        CF.load_table(path)
 
 
 # --------------------------------------------------------------------------------------------- (5) validation
@@ -334,15 +336,13 @@ def test_moving_yoke_frame_follows_the_convention():
     np.testing.assert_allclose(R[:, 2], -actuator, atol=1e-12)  # its fork points back down the actuator
     np.testing.assert_allclose(C.moving_yoke_rotation(0, 0), [[0, 1, 0], [1, 0, 0], [0, 0, -1]], atol=1e-15)
     # the quaternions used with FCL are the same rotation
-    import fcl
-
-    q = C._quaternions(a, b)
+    q = C.moving_yoke_quaternions(a, b)
     np.testing.assert_allclose(fcl.Transform(q).getRotation(), R, atol=1e-12)
 
 
 def test_table_save_load_roundtrip(tmp_path, table1):
-    path = table1.save(tmp_path / "sub" / "t.npz")
-    t = C.ClearanceTable.load(path, expected_key=table1.key)
+    path = CF.save_table(table1, tmp_path / "sub" / "t.npz")
+    t = CF.load_table(path, expected_key=table1.key)
     np.testing.assert_array_equal(t.values, table1.values)
     assert t.step_deg == table1.step_deg and t.geometry == table1.geometry and not t.built
     assert os.listdir(tmp_path / "sub") == ["t.npz"]

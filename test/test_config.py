@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from hexapod_ros.io.config import ConfigError, Section
-from hexapod_ros.core.geometry import default_hexapod, load_hexapod
+from hexapod_ros.io.hexapod_file import default_hexapod, load_hexapod
 
 
 def test_shipped_file_loads(hexapod, config_doc, config_path):

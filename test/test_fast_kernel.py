@@ -6,7 +6,7 @@ from hexapod_ros.core import _fast
 from hexapod_ros.core.dynamics import GRAVITY, Payload
 
 from hexapod_ros.core.kinematics import Datum
-from hexapod_ros.core.limits import _home_precondition, _loads, motion_arrays, pose_derivatives
+from hexapod_ros.core.limits import home_precondition, motion_arrays, platform_loads, pose_derivatives
 
 
 
@@ -25,7 +25,7 @@ def _random_motion(seed, n=1500, rate=500.0):
 
 def _kernel(h, datum, t, P, payload, table, ext=None):
     V, A = _fast.central_derivatives(t, P, 2)
-    loads = _loads(datum, payload)
+    loads = platform_loads(datum, payload)
     n = P.shape[0]
     L, stats, idx = np.empty((n, 6)), np.empty((n, 8)), np.zeros((n, 6), dtype=np.int64)
     _fast.check_kernel(
@@ -48,8 +48,8 @@ def test_kernel_matches_numpy_reference(hexapod, table, seed):
     Vr, Ar = pose_derivatives(t, P)
     np.testing.assert_allclose(V, Vr, atol=1e-9)
     np.testing.assert_allclose(A, Ar, atol=1e-6)
-    ref = motion_arrays(datum, P, Vr, Ar, loads=_loads(datum, payload), external_wrench=ext,
-                        clearance_table=table, precondition=_home_precondition(datum))
+    ref = motion_arrays(datum, P, Vr, Ar, loads=platform_loads(datum, payload), external_wrench=ext,
+                        clearance_table=table, precondition=home_precondition(datum))
     n = P.shape[0]
     rows = np.arange(n)
     np.testing.assert_allclose(L, ref["lengths"], atol=1e-12)

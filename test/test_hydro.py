@@ -1,4 +1,4 @@
-"""Panel-code hydrodynamics (capytaine): hexapod_ros/core/hydro.py.
+"""Panel-code hydrodynamics (capytaine): hexapod_ros/core/hydro.py and io/hydro_file.py.
 
 The contract (CONTRACT.md, the set-up YAML's ``hydrodynamics``): 6 x 6 blocks about motion_datum, rows/columns
 ``x y z roll pitch yaw``, linear interpolation between the given frequencies. The paper compares its wet tests with a
@@ -21,6 +21,7 @@ import yaml
 
 from hexapod_ros.io.config import ConfigError, config_dir
 from hexapod_ros.core import hydro as H
+from hexapod_ros.io import hydro_file as HF
 from hexapod_ros.io.setup import load_setup, parse_setup
 
 RHO = 1000.0
@@ -185,7 +186,7 @@ def test_setup_dict_round_trip_through_parse_setup():
     np.testing.assert_array_equal(back.damping, hd.damping)
     np.testing.assert_array_equal(back.added_mass_inf, hd.added_mass_inf)
     assert back.source == "synthetic"
-    assert H.from_setup(setup).source == "synthetic"
+    assert HF.from_setup(setup).source == "synthetic"
 
 
 @pytest.mark.parametrize("key,edit", [
@@ -214,34 +215,34 @@ def test_result_is_read_only():
 # -------------------------------------------------------------------------------------------------- cache
 def test_cache_second_call_loads(tmp_path, monkeypatch):
     kw = dict(frequencies_hz=[1.0], water_depth=None, panel_size=0.06, cache_dir=tmp_path)
-    first = H.cached_vertical_cylinder(D_PAPER, L_PAPER, 0.5, **kw)
+    first = HF.cached_vertical_cylinder(D_PAPER, L_PAPER, 0.5, **kw)
     files = sorted(tmp_path.iterdir())
     assert len(files) == 1 and files[0].suffix == ".npz" and files[0].name.startswith("vertical_cylinder_")
 
     def boom(*a, **k):
         raise AssertionError("recomputed instead of loading the cache")
 
-    monkeypatch.setattr(H, "vertical_cylinder", boom)
-    second = H.cached_vertical_cylinder(D_PAPER, L_PAPER, 0.5, **kw)
+    monkeypatch.setattr(HF, "vertical_cylinder", boom)
+    second = HF.cached_vertical_cylinder(D_PAPER, L_PAPER, 0.5, **kw)
     np.testing.assert_array_equal(second.added_mass, first.added_mass)
     np.testing.assert_array_equal(second.damping, first.damping)
     np.testing.assert_array_equal(second.added_mass_inf, first.added_mass_inf)
     assert second.source == first.source
     # any parameter change is another key: recomputed (here: refused by the patched solver)
     with pytest.raises(AssertionError, match="recomputed"):
-        H.cached_vertical_cylinder(D_PAPER, L_PAPER, 0.5, density=1025.0, **kw)
+        HF.cached_vertical_cylinder(D_PAPER, L_PAPER, 0.5, density=1025.0, **kw)
     # a corrupt file is recomputed, not trusted
     files[0].write_bytes(b"not an npz")
     with pytest.raises(AssertionError, match="recomputed"):
-        H.cached_vertical_cylinder(D_PAPER, L_PAPER, 0.5, **kw)
+        HF.cached_vertical_cylinder(D_PAPER, L_PAPER, 0.5, **kw)
     assert not [p for p in tmp_path.iterdir() if p.suffix == ".tmp"]
 
 
 def test_cache_dir_from_environment(tmp_path, monkeypatch):
     monkeypatch.setenv("HEXAPOD_CACHE", str(tmp_path))
-    assert H.default_hydro_cache_dir() == tmp_path / "hydro"
+    assert HF.default_hydro_cache_dir() == tmp_path / "hydro"
     monkeypatch.delenv("HEXAPOD_CACHE")
-    assert H.default_hydro_cache_dir() == Path.home() / ".cache" / "hexapod_ros" / "hydro"
+    assert HF.default_hydro_cache_dir() == Path.home() / ".cache" / "hexapod_ros" / "hydro"
 
 
 def test_mesh_size_and_source(paper_pair):
@@ -267,7 +268,7 @@ def capture(monkeypatch):
         A[0, :3, :3] = np.eye(3)
         return H.Hydrodynamics([1.0], A, np.zeros((1, 6, 6)), "fake", np.zeros((6, 6)))
 
-    monkeypatch.setattr(H, "cached_vertical_cylinder", fake)
+    monkeypatch.setattr(HF, "cached_vertical_cylinder", fake)
     return calls
 
 
@@ -275,7 +276,7 @@ def test_wet_setup_file(capture):
     setup = load_setup(config_dir() / "setup_wet_cylinder.yaml")
     assert setup.fluid["density"] == 1000.0 and setup.hydrodynamics is None
     assert setup.payload.mass == 16.67
-    hd = H.from_setup(setup)
+    hd = HF.from_setup(setup)
     assert hd is not None and len(capture) == 1
     c = capture[0]
     assert c["top_depth"] == pytest.approx(0.175, abs=1e-9)  # the paper: 17.5 cm below the surface
@@ -285,7 +286,7 @@ def test_wet_setup_file(capture):
 
 
 def test_dry_setup_has_no_prediction(capture):
-    assert H.from_setup(load_setup(config_dir() / "setup_dry_cylinder.yaml")) is None
+    assert HF.from_setup(load_setup(config_dir() / "setup_dry_cylinder.yaml")) is None
     assert not capture
 
 
@@ -295,7 +296,7 @@ def _wet_doc():
 
 def _from(doc):
     setup = parse_setup(yaml.safe_dump(doc, sort_keys=False))
-    return H.from_geometry(setup.extra["geometry"], setup)
+    return HF.from_geometry(setup.extra["geometry"], setup)
 
 
 def test_from_geometry_offsets_and_depth(capture):
@@ -336,8 +337,8 @@ def test_dry_fluid_refused(capture):
     doc["fluid"] = None
     setup = parse_setup(yaml.safe_dump(doc, sort_keys=False))
     with pytest.raises(ConfigError, match="fluid"):
-        H.from_geometry(setup.extra["geometry"], setup)
-    assert H.from_setup(setup) is None
+        HF.from_geometry(setup.extra["geometry"], setup)
+    assert HF.from_setup(setup) is None
 
 
 @pytest.mark.parametrize("kw,key", [

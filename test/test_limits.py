@@ -1,4 +1,4 @@
-"""The whole-trajectory safety check (hexapod_ros/core/limits.py), point-to-point moves (core/motion.py) and the
+"""The whole-trajectory safety check (hexapod_ros/core/limits/), point-to-point moves (core/motion.py) and the
 range of motion (core/workspace.py; paper, Table 2).
 
 Every verdict is recomputed independently (conftest.py): lengths from the base-frame joint positions, actuator speed
@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 
 from hexapod_ros.core import kinematics as K
 from hexapod_ros.core.dynamics import Payload
-from hexapod_ros.core.geometry import load_hexapod
+from hexapod_ros.io.hexapod_file import load_hexapod
 from hexapod_ros.core.limits import (CONSTRAINTS, TrajectoryError, check_trajectory, simulate_motions,
                                      static_constraints)
 from hexapod_ros.core.motion import minimum_jerk, plan_sequence

@@ -1,4 +1,4 @@
-"""Part B: orthogonal multisine excitation (core/multisine.py), its design file and trajectories (io/design.py), the
+"""Part B: orthogonal multisine excitation (core/multisine/), its design file and trajectories (io/design.py), the
 safety check of a design (core/excitation_check.py), the plots (io/plots.py) and ``hexapod-multisine`` in-process.
 
 Small designs throughout (a few lines, 1 Hz resolution, low sample rates) so that each test takes well under two
@@ -18,7 +18,9 @@ import numpy as np
 import pytest
 import yaml
 
-from hexapod_ros.io.config import ConfigError
+from hexapod_ros.cli.multisine import load_spec, main
+from hexapod_ros.cli.plan import main as plan_main
+from hexapod_ros.io.config import ConfigError, config_dir
 from hexapod_ros.core.excitation_check import check_design, largest_passing_scale, search_scale
 from hexapod_ros.core.geometry import DOFS
 from hexapod_ros.core.limits import check_trajectory
@@ -345,8 +347,6 @@ SMALL_YAML = {
 
 
 def run_cli(*argv):
-    from hexapod_ros.cli.multisine import main
-
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         code = main([str(a) for a in argv])
@@ -365,8 +365,6 @@ def write_spec(path, doc=None, **changes):
 
 
 def test_spec_yaml_gives_the_spec_with_peaks_from_the_ratio_and_overrides(tmp_path):
-    from hexapod_ros.cli.multisine import load_spec
-
     s = load_spec(write_spec(tmp_path / "a.yaml", dofs=["x", "z", "roll", "yaw"], peak={"z": 0.002, "yaw": 0.05}))
     assert s.dofs == ("x", "z", "roll", "yaw")
     assert s.peak == {"x": 0.004, "z": 0.002, "roll": pytest.approx(0.016), "yaw": 0.05}
@@ -378,8 +376,6 @@ def test_spec_yaml_gives_the_spec_with_peaks_from_the_ratio_and_overrides(tmp_pa
     s3 = load_spec(write_spec(tmp_path / "b.yaml"), {"dofs": ["x"]})
     assert s3.dofs == ("x",) and s3.peak == {"x": 0.004}
     # the shipped specs load and are the paper's Table 1
-    from hexapod_ros.io.config import config_dir
-
     siso = load_spec(config_dir() / "multisine_siso_surge.yaml")
     assert siso.dofs == ("x",) and siso.peak == {"x": 0.01} and (siso.f_min, siso.f_max, siso.resolution) == \
         (0.4, 2.35, 0.05) and siso.periods == 10 and siso.realizations == 2 and siso.sample_rate == 1000
@@ -414,8 +410,6 @@ def test_bad_spec_yaml_is_refused_naming_the_file_and_key(tmp_path, changes, wor
         assert w in err, (w, err)
     assert not (tmp_path / "out").exists()
     # and the library raises the matching exception types
-    from hexapod_ros.cli.multisine import load_spec
-
     with pytest.raises((ConfigError, MultisineError)):
         load_spec(p)
 
@@ -627,8 +621,6 @@ def test_cli_design_writes_everything_and_exits_0(cli_run):
 
 
 def test_hexapod_plan_check_accepts_a_written_experiment(cli_run):
-    from hexapod_ros.cli.plan import main as plan_main
-
     code, _, _, out = cli_run
     assert code == 0
     buf, err = io.StringIO(), io.StringIO()
@@ -640,8 +632,6 @@ def test_hexapod_plan_check_accepts_a_written_experiment(cli_run):
 
 
 def test_cli_with_setup_and_optimiser(tmp_path):
-    from hexapod_ros.io.config import config_dir
-
     spec = write_spec(tmp_path / "s.yaml", dofs=["x"], band_hz=[1.0, 5.0], realizations=1, rotation_ratio=None)
     code, stdout, stderr = run_cli("design", spec, "--out", tmp_path / "o", "--no-clearance", "--quiet",
                                    "--setup", config_dir() / "setup_dry_cylinder.yaml", "--seed", "4")

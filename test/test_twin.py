@@ -4,10 +4,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hexapod_ros.core.dynamics import Payload
-from hexapod_ros.core.twin import Periodic, TwinModel, hydro_force_impulse, hydro_force_periodic, simulate_wrench
-from hexapod_ros.io.setup import load_setup
+from hexapod_ros.core.kinematics import Datum, inverse_kinematics
+from hexapod_ros.core.twin import (TwinModel, TwinStream, hydro_force_impulse, hydro_force_periodic, simulate_wrench,
+                                   untared_rest_reading)
+from hexapod_ros.hardware.twin_source import TruthFedTwin
 from hexapod_ros.io.config import config_dir
+from hexapod_ros.io.hexapod_file import load_hexapod
+from hexapod_ros.io.setup import load_setup
 
 G = 9.80665
 
@@ -140,7 +143,6 @@ def test_bad_model_parameters_are_named(dry):
 
 def test_streaming_twin_matches_the_whole_array_twin(dry):
     """Fed in blocks as the motion happens, the stream gives what the whole-array twin gives."""
-    from hexapod_ros.core.twin import TwinStream
     fs = 500.0
     t = np.arange(int(6 * fs)) / fs
     poses = np.zeros((t.size, 6))
@@ -163,10 +165,6 @@ def test_streaming_twin_matches_the_whole_array_twin(dry):
 
 def test_truth_fed_twin_gives_the_untared_wrench_of_the_true_motion(dry):
     """The fake load cell's source: actuator lengths in, FK, the twin, the weight added back (untared)."""
-    from hexapod_ros.core.geometry import load_hexapod
-    from hexapod_ros.core.kinematics import Datum, inverse_kinematics
-    from hexapod_ros.core.twin import untared_rest_reading
-    from hexapod_ros.hardware.twin_source import TruthFedTwin
     hexapod = load_hexapod()
     model = TwinModel.from_setup(dry)
     fs = 1000.0

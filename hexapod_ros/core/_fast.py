@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 from numba import njit, prange
+from numpy.polynomial import Polynomial, chebyshev
 
 __all__ = ["check_kernel", "central_derivatives", "rate_extremes", "ATAN_ERROR"]
 
@@ -23,8 +24,6 @@ def _atan_series(degree: int = 8):  # the kernel evaluates exactly degree + 1 = 
     with a range reduction costs a fraction, and its error (about 1e-8 rad) is added to every angle, so that
     the check only ever errs on the side of refusing.
     """
-    from numpy.polynomial import Polynomial, chebyshev
-
     s = 0.5 + 0.5 * np.cos(np.pi * (np.arange(4 * degree + 40) + 0.5) / (4 * degree + 40))
     h = np.arctan(np.sqrt(s)) / np.sqrt(s)
     cheb = chebyshev.chebfit(2.0 * s - 1.0, h, degree)

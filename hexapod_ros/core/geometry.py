@@ -3,7 +3,9 @@
 A :class:`Hexapod` holds everything the kinematics, dynamics and limit checks need, in SI units and radians:
 the U-joint centres of the six actuators on the base (``b_i``) and on the platform (``p_i``), the first axis of each
 U-joint, the actuator, motor and U-joint ratings, the yoke dimensions for the clearance table, and the platform's
-own mass. It is built from the ``hexapod`` section of ``config/hexapod.yaml`` by :func:`hexapod_from_section`.
+own mass. It is built from the ``hexapod`` section of ``config/hexapod.yaml`` by
+:func:`hexapod_ros.io.hexapod_file.hexapod_from_section` (:func:`~hexapod_ros.io.hexapod_file.load_hexapod`) with the
+joint layout of :func:`joint_layout`.
 
 Frames (see CONTRACT.md): ``base`` is fixed to the base, z up; ``platform`` coincides with ``base`` translated to
 ``platform_home_in_base`` at home. In the towing tank the hexapod hangs from its carriage, so the platform sits below
@@ -14,16 +16,14 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, NamedTuple
 
 import numpy as np
 
-from hexapod_ros.io.config import ConfigError, Section, config_dir, load_yaml
+from hexapod_ros.contract import DOFS
 
-__all__ = ["Actuator", "Hexapod", "hexapod_from_section", "load_hexapod", "default_hexapod", "DOFS"]
-
-DOFS = ("x", "y", "z", "roll", "pitch", "yaw")
+__all__ = ["Actuator", "Hexapod", "JointLayout", "joint_layout", "plate_normals", "check_inertia",
+           "ujoint_angle_limits", "DOFS"]
 
 
 @dataclass(frozen=True)
@@ -118,122 +118,58 @@ def _first_axes(angles: np.ndarray, angle_to_edge: float) -> np.ndarray:
     return np.cos(angle_to_edge) * tangent + sign * np.sin(angle_to_edge) * radial
 
 
-def _inertia(sec: Section, key: str) -> np.ndarray:
-    inertia = np.array(sec.matrix(key, 3, 3))
+class JointLayout(NamedTuple):
+    """The U-joint centres and first axes of the six actuators (see :class:`Hexapod` for the frames)."""
+
+    base_joints: np.ndarray  # (6, 3) in base
+    platform_joints: np.ndarray  # (6, 3) in platform
+    ab_axis: np.ndarray  # (6, 3)
+    cd_axis: np.ndarray  # (6, 3)
+
+
+def joint_layout(base_radius: float, platform_radius: float, pair_center_deg: float, base_separation_deg: float,
+                 platform_separation_deg: float, base_z: float, platform_z: float,
+                 first_axis_angle_to_edge: float) -> JointLayout:
+    """The joints of a 6-UPU hexapod from its plates: pairs on two circles, the platform's turned by 60 degrees.
+
+    The platform pairs sit between the base pairs; leg i joins base point i to platform point i so that legs of a
+    base pair lean towards the two neighbouring platform pairs (the usual zig-zag of a CSSP Stewart platform).
+    ``first_axis_angle_to_edge`` (rad) turns each joint's first axis from the plate edge's tangent.
+    """
+    b, ab_ang = _ring(base_radius, pair_center_deg, base_separation_deg, base_z, 0.0)
+    p_pts, p_ang = _ring(platform_radius, pair_center_deg, platform_separation_deg, platform_z, 60.0)
+    order = [5, 0, 1, 2, 3, 4]  # platform point joined to base point i
+    return JointLayout(b, p_pts[order], _first_axes(ab_ang, first_axis_angle_to_edge),
+                       _first_axes(p_ang[order], first_axis_angle_to_edge))
+
+
+def plate_normals(base_z: float, platform_z: float, platform_home_z: float) -> tuple[np.ndarray, np.ndarray]:
+    """(ab_normal, cd_normal): the plate normals pointing along the actuators at home, from the heights of the base
+    joints (in base), of the platform joints (in platform) and of the platform's home (in base).
+
+    Raises ValueError when ``platform_home_z`` puts the platform joints in the plane of the base joints.
+    """
+    gap = platform_home_z + platform_z - base_z
+    if abs(gap) < 1e-3:
+        raise ValueError("puts the platform joints in the plane of the base joints")
+    side_ab = np.sign(gap)  # +1: platform above the base joints
+    return np.array([0.0, 0.0, side_ab]), np.array([0.0, 0.0, -side_ab])
+
+
+def check_inertia(inertia) -> np.ndarray:
+    """A 3 x 3 inertia matrix as an array; ValueError unless it is symmetric and positive semi-definite."""
+    inertia = np.array(inertia, dtype=float)
     if not np.allclose(inertia, inertia.T, atol=1e-9):
-        raise sec.error(key, "the inertia matrix must be symmetric")
+        raise ValueError("the inertia matrix must be symmetric")
     if np.linalg.eigvalsh(inertia).min() < -1e-9:
-        raise sec.error(key, "the inertia matrix must be positive semi-definite")
+        raise ValueError("the inertia matrix must be positive semi-definite")
     return inertia
 
 
-def _axis_limits(sec: Section, key: str) -> np.ndarray:
-    """[first axis, second axis] angle limits of a U-joint, degrees in the file, radians out; both in (0, 90)."""
-    lim = np.array(sec.vector(key, 2))
+def ujoint_angle_limits(degrees) -> np.ndarray:
+    """[first axis, second axis] angle limits of a U-joint, degrees in, radians out; ValueError unless both are in
+    (0, 90)."""
+    lim = np.array(degrees, dtype=float)
     if not ((lim > 0) & (lim < 90)).all():
-        raise sec.error(key, f"expected two angles between 0 and 90 degrees, got {lim.tolist()}")
+        raise ValueError(f"expected two angles between 0 and 90 degrees, got {lim.tolist()}")
     return np.radians(lim)
-
-
-def hexapod_from_section(s: Section) -> Hexapod:
-    """Build a :class:`Hexapod` from the validated ``hexapod`` section of a config file."""
-    s.check_unknown(["name", "base", "platform", "platform_home_z", "actuator", "ujoint", "yoke", "clearance",
-                     "trajectory"])
-    base = s.section("base")
-    plat = s.section("platform")
-    base.check_unknown(["attachment_radius", "pair_center_deg", "pair_separation_deg", "joint_z"])
-    plat.check_unknown(["attachment_radius", "pair_separation_deg", "joint_z", "mass", "cg", "inertia",
-                        "thickness"])
-    rb = base.number("attachment_radius", gt=0)
-    rp = plat.number("attachment_radius", gt=0)
-    sep_b = base.number("pair_separation_deg", gt=0, lt=120)
-    sep_p = plat.number("pair_separation_deg", gt=0, lt=120)
-    center = base.number("pair_center_deg", 0.0)
-    # The platform pairs sit between the base pairs; leg i joins base point i to platform point i so that legs of a
-    # base pair lean towards the two neighbouring platform pairs (the usual zig-zag of a CSSP Stewart platform).
-    b, ab_ang = _ring(rb, center, sep_b, base.number("joint_z"), 0.0)
-    p_pts, p_ang = _ring(rp, center, sep_p, plat.number("joint_z"), 60.0)
-    order = [5, 0, 1, 2, 3, 4]  # platform point joined to base point i
-    p = p_pts[order]
-    p_ang = p_ang[order]
-    home_z = s.number("platform_home_z")
-    if abs(home_z + p[0, 2] - b[0, 2]) < 1e-3:
-        raise s.error("platform_home_z", "puts the platform joints in the plane of the base joints")
-
-    act = s.section("actuator")
-    act.check_unknown(["model", "retracted_length", "stroke", "stroke_margin", "max_speed", "max_acceleration",
-                       "max_thrust", "screw_lead", "max_motor_rpm", "encoder_counts_per_rev"])
-    stroke = act.number("stroke", gt=0)
-    actuator = Actuator(
-        retracted_length=act.number("retracted_length", gt=0),
-        stroke=stroke,
-        stroke_margin=act.number("stroke_margin", ge=0, lt=stroke / 2),
-        max_speed=act.number("max_speed", gt=0),
-        max_acceleration=act.number("max_acceleration", gt=0),
-        max_thrust=act.number("max_thrust", gt=0),
-        screw_lead=act.number("screw_lead", gt=0),
-        max_motor_rpm=act.number("max_motor_rpm", gt=0),
-        encoder_counts_per_rev=act.integer("encoder_counts_per_rev", ge=1),
-    )
-    uj = s.section("ujoint")
-    uj.check_unknown(["first_axis_angle_to_edge_deg", "base_max_angle_deg", "platform_max_angle_deg"])
-    to_edge = np.radians(uj.number("first_axis_angle_to_edge_deg", ge=-90, le=90))
-    cl = s.section("clearance")
-    cl.check_unknown(["min_clearance", "table_step_deg"])
-    tr = s.section("trajectory")
-    tr.check_unknown(["min_sample_rate", "max_step", "start_tolerance"])
-    yoke = s.section("yoke")
-    from hexapod_ros.core.clearance import YokeGeometry  # local: clearance imports fcl
-
-    try:
-        yoke_dims = YokeGeometry.from_mapping(yoke.data, where=f"{s.where}: {s.prefix}.yoke").as_dict()
-    except ValueError as exc:
-        raise ConfigError(str(exc)) from exc
-
-    side_ab = np.sign(home_z + p[0, 2] - b[0, 2])  # +1: platform above the base joints
-    return Hexapod(
-        base_joints=b,
-        platform_joints=p,
-        ab_axis=_first_axes(ab_ang, to_edge),
-        cd_axis=_first_axes(p_ang, to_edge),
-        ab_normal=np.array([0.0, 0.0, side_ab]),
-        cd_normal=np.array([0.0, 0.0, -side_ab]),
-        platform_home_z=home_z,
-        actuator=actuator,
-        ab_max_angle=_axis_limits(uj, "base_max_angle_deg"),
-        cd_max_angle=_axis_limits(uj, "platform_max_angle_deg"),
-        yoke=yoke_dims,
-        min_clearance=cl.number("min_clearance", ge=0),
-        clearance_step_deg=cl.number("table_step_deg", gt=0, le=5),
-        platform_mass=plat.number("mass", ge=0),
-        platform_cg=np.array(plat.vector("cg", 3)),
-        platform_inertia=_inertia(plat, "inertia"),
-        min_sample_rate=tr.number("min_sample_rate", gt=0),
-        max_step=tr.number("max_step", gt=0),
-        start_tolerance=tr.number("start_tolerance", gt=0),
-        source=dict(s.data),
-    )
-
-
-def load_hexapod(path: str | Path | None = None) -> Hexapod:
-    """Load the hexapod from a YAML file (default: ``config/hexapod.yaml``), validated, errors naming file and key."""
-    path = Path(path) if path is not None else config_dir() / "hexapod.yaml"
-    top = load_yaml(path)
-    section = top.section("hexapod")
-    try:
-        return hexapod_from_section(section)
-    except ConfigError:
-        raise
-    except (TypeError, ValueError) as exc:  # pragma: no cover - a guard for the unexpected
-        raise ConfigError(f"{path}: hexapod: {exc}") from exc
-
-
-_DEFAULT: Hexapod | None = None
-
-
-def default_hexapod() -> Hexapod:
-    """The hexapod of ``config/hexapod.yaml``, loaded once."""
-    global _DEFAULT
-    if _DEFAULT is None:
-        _DEFAULT = load_hexapod()
-    return _DEFAULT

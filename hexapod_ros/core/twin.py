@@ -33,6 +33,7 @@ from scipy import signal
 from scipy.interpolate import CubicSpline
 
 from hexapod_ros.core.dynamics import Payload, rigid_body_load
+from hexapod_ros.core.hydro import Hydrodynamics
 from hexapod_ros.core.kinematics import angular_acceleration, angular_velocity, rotation_matrix
 from hexapod_ros.core.loadcell import cg_about_datum, gravity_in_datum_home, wrench_transform_matrix
 
@@ -116,7 +117,6 @@ class TwinModel:
             if geom:
                 volume, centre = body_volume(geom)
             if hydro is None and setup.hydrodynamics is not None:
-                from hexapod_ros.core.hydro import Hydrodynamics
                 hydro = Hydrodynamics.from_setup_dict(setup.hydrodynamics)
         return cls(payload=setup.payload, datum_in_platform=np.asarray(setup.motion_datum_in_platform),
                    load_cell_in_platform=np.asarray(setup.load_cell_in_platform), gravity=setup.gravity,

@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from hexapod_ros.core.geometry import DOFS, Hexapod
+from hexapod_ros.contract import DOFS
+from hexapod_ros.core.geometry import Hexapod
 from hexapod_ros.core.kinematics import Datum
 from hexapod_ros.core.limits import static_constraints
 

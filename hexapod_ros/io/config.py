@@ -32,6 +32,7 @@ def config_dir() -> Path:
         if cand.is_dir():
             return cand
     try:  # installed by colcon: <prefix>/share/hexapod_ros/config
+        # optional: ament_index_python exists only with a ROS install, needed only without a source tree
         from ament_index_python.packages import get_package_share_directory
 
         return Path(get_package_share_directory("hexapod_ros")) / "config"
