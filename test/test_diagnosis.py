@@ -12,10 +12,11 @@ import yaml
 
 from hexapod_ros.app.campaign import simulate_campaign
 from hexapod_ros.io.config import ConfigError, config_dir
-from hexapod_ros.core import diagnosis as core
+from hexapod_ros.core import effects as core
 from hexapod_ros.core.multisine import MultisineSpec, design_multisine, experiment_signal
 from hexapod_ros.core.twin import Periodic, PeriodicCommand, TwinModel, simulate_period, simulate_wrench
-from hexapod_ros.app.diagnosis import correct_wrench, experiment_periods, load_model_file
+from hexapod_ros.app.diagnosis import experiment_periods, load_model_file
+from hexapod_ros.core.effects import correct_wrench
 from hexapod_ros.app.identification import ExperimentData
 from hexapod_ros.io.design import design_to_dict
 from hexapod_ros.io.setup import load_setup

@@ -17,7 +17,8 @@ from hexapod_ros.io.config import ConfigError, config_dir
 from hexapod_ros.core.loadcell import solid_mass_matrix
 from hexapod_ros.core.multisine import MultisineSpec, design_multisine, experiment_signal
 from hexapod_ros.core.twin import Periodic, TwinModel, simulate_wrench
-from hexapod_ros.app.identification import ExperimentData, IdentificationError, identify, identify_bag
+from hexapod_ros.app.identification import ExperimentData, IdentificationError, identify
+from hexapod_ros.app.sysid_job import identify_bag
 from hexapod_ros.io.setup import load_setup, parse_setup
 
 NOISE = np.array([0.5, 0.5, 0.5, 0.05, 0.05, 0.05])  # N, N m per sample: the ATI Omega 160 on the carriage [chosen]
@@ -157,7 +158,7 @@ def test_dry_mimo_about_a_datum_off_the_cg_shows_the_coupling(dry, tmp_path):
 
 # ------------------------------------------------------------------------------------------------------ wet
 def test_wet_siso_recovers_mass_plus_added_mass(tmp_path):
-    from hexapod_ros.core import hydro
+    from hexapod_ros.io import hydro_file as hydro
     wet = load_setup(config_dir() / "setup_wet_cylinder.yaml")
     spec = MultisineSpec(dofs=("y",), spectrum="flat_acceleration", peak={"y": 0.010}, sample_rate=200.0,
                          periods=4, realizations=2, seed=2)

@@ -14,7 +14,8 @@ from hexapod_ros.io.config import config_dir
 from hexapod_ros.core.multisine import MultisineSpec, design_multisine
 from hexapod_ros.core.twin import TwinModel
 from hexapod_ros.cli.sysid import main as sysid_main
-from hexapod_ros.app.identification import identification_json, identify_bag
+from hexapod_ros.app.identification import identification_json
+from hexapod_ros.app.sysid_job import identify_bag
 from hexapod_ros.hardware.imu import ImuNoise
 from hexapod_ros.app.imu_playback import ImuPlayback
 from hexapod_ros.io import bags

@@ -1,6 +1,6 @@
 """``hexapod-sysid diagnose``: a contract bag against the twin, the effects that explain the difference, the
 extended model, and the identification corrected by it. ROS-free; the science is in
-:mod:`hexapod_ros.core.diagnosis`.
+:mod:`hexapod_ros.core.effects` (the corrections in :mod:`hexapod_ros.core.effects.corrections`).
 
 Model files (YAML, written by ``diagnose`` as ``DIR/model.yaml``, read by ``identify --model`` and
 ``simulate --model``)::
@@ -20,26 +20,26 @@ body's physics, which the matrices linearise).
 from __future__ import annotations
 
 import json
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import yaml
 
-from hexapod_ros.io.config import ConfigError
-from hexapod_ros.core import diagnosis as core
-from hexapod_ros.core.loadcell import wrench_transform_matrix
-from hexapod_ros.core.twin import PeriodicCommand, TwinModel, untared_rest_reading
 from hexapod_ros.app.identification import ExperimentData, IdentificationError, align_experiment, read_experiments
+from hexapod_ros.core import effects as core
+from hexapod_ros.io import hydro_file as hydro_mod
+from hexapod_ros.core.dynamics import Payload
+from hexapod_ros.core.twin import PeriodicCommand, TwinModel
+from hexapod_ros.io.config import ConfigError
 
-__all__ = ["experiment_periods", "diagnose_bag", "diagnosis_json", "load_model_file", "write_model_file",
-           "correct_wrench", "corrected_inputs", "MODEL_KIND"]
+__all__ = ["experiment_periods", "base_model", "diagnose_bag", "diagnosis_json", "load_model_file",
+           "write_model_file", "summary_lines", "MODEL_KIND"]
 
 MODEL_KIND = "hexapod_ros model extension"
 
 
 def experiment_periods(ex: ExperimentData, warnings: list) -> core.PeriodData:
-    """One experiment's steady state (:class:`hexapod_ros.core.diagnosis.PeriodData`) from its two streams."""
+    """One experiment's steady state (:class:`hexapod_ros.core.effects.PeriodData`) from its two streams."""
     al = align_experiment(ex, warnings)
     s0 = al.i0 + al.p0 * al.N
     command = PeriodicCommand(ex.sp[s0:s0 + al.N], al.fs)
@@ -51,7 +51,6 @@ def experiment_periods(ex: ExperimentData, warnings: list) -> core.PeriodData:
 
 def base_model(setup, hydro=None) -> TwinModel:
     """The twin of the recorded set-up, as the simulation would build it (capytaine for a wet body)."""
-    from hexapod_ros.core import hydro as hydro_mod
     if setup.fluid is not None and hydro is None:
         hydro = hydro_mod.from_setup(setup)
         if hydro is None:
@@ -125,59 +124,11 @@ def load_model_file(path) -> dict:
         raise ConfigError(f"{path}: not a model file (expected a mapping with 'effects')")
     effects = doc["effects"] or {}
     try:
-        from hexapod_ros.core.dynamics import Payload
         core.effects_to_model(TwinModel(payload=Payload(1.0), datum_in_platform=np.zeros(6),
                                         load_cell_in_platform=np.zeros(6)), effects)
     except ValueError as exc:
         raise ConfigError(f"{path}: {exc}") from None
     return effects
-
-
-# ------------------------------------------------------------------------------------------------ corrections
-def _inverse_read(model: TwinModel, U: np.ndarray) -> np.ndarray:
-    """The true wrench (in the configured cell axes) from untared readings U (n, 6): inverts the gain, the fx/fy
-    coupling to the axial load and the misalignment of :func:`hexapod_ros.core.twin._read` / ``_cell_wrench``."""
-    g = model.loadcell_gain
-    W = U / g[None, :]
-    kx, ky = model.loadcell_coupling
-    fz = W[:, 2]
-    W[:, 0] /= 1.0 + kx * fz
-    W[:, 1] /= 1.0 + ky * fz
-    if np.any(model.loadcell_misalignment_rad):
-        d = model.datum_in_platform
-        turned = model.load_cell_in_platform + np.concatenate([np.zeros(3), model.loadcell_misalignment_rad])
-        X_nom = wrench_transform_matrix(d, model.load_cell_in_platform)
-        X_turned = wrench_transform_matrix(d, turned)
-        W = W @ (X_nom @ np.linalg.inv(X_turned)).T
-    return W
-
-
-def correct_wrench(w: np.ndarray, setup, effects: dict) -> np.ndarray:
-    """The tared wrench ``w`` (n, 6) as a sound, aligned load cell would have read it, given the model's
-    load-cell effects (unchanged when it has none)."""
-    model = core.effects_to_model(TwinModel.from_setup(setup), effects)
-    if not any(k in effects for k in ("loadcell_gain", "loadcell_load_coupling", "loadcell_misalignment")):
-        return w
-    rest = untared_rest_reading(model)
-    return _inverse_read(model, np.asarray(w, dtype=float) + rest[None, :]) - _inverse_read(model, rest[None, :])[0]
-
-
-def corrected_inputs(experiments: list, setup, effects: dict) -> tuple[list, object, dict]:
-    """(experiments with corrected wrench, set-up with the true centre of gravity, identify() options)."""
-    out = [replace(ex, w=correct_wrench(ex.w, setup, effects)) for ex in experiments]
-    new_setup = setup
-    if "datum_offset" in effects:
-        off = np.asarray(effects["datum_offset"]["offset_m"], dtype=float)
-        pl = setup.payload
-        new_setup = replace(setup, payload=replace(pl, cg_in_platform=tuple(np.asarray(pl.cg_in_platform) + off)))
-    options = {}
-    if "time_delay" in effects:  # of the motion behind its command: identify() removes it on the commanded input
-        options["motion_delay_s"] = float(effects["time_delay"]["delay_s"])
-    if "servo_lag" in effects:
-        options["servo_time_constant_s"] = float(effects["servo_lag"]["time_constant_s"])
-    if "trigger_jitter" in effects:
-        options["experiment_delays"] = {str(k): float(v) for k, v in effects["trigger_jitter"]["extra_delay_s"].items()}
-    return out, new_setup, options
 
 
 def summary_lines(diag: core.Diagnosis) -> list:

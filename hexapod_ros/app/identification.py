@@ -12,6 +12,9 @@ The steps (README, "hexapod-sysid identify"):
 4. the robust LPM per experiment (:mod:`hexapod_ros.core.lpm`), the n_u orthogonal experiments of each
    realization combined, realizations averaged, the pure delay estimated from the phase and removed;
 5. eqs. 13 and 14 and the added mass (total minus the solid mass matrix about the datum).
+
+The data arrive as they are to be used: a model's corrections (``identify --model``) are applied by the caller
+(:func:`hexapod_ros.app.sysid_job.identify_bag`, with :mod:`hexapod_ros.core.effects.corrections`).
 """
 from __future__ import annotations
 
@@ -20,17 +23,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hexapod_ros.core.geometry import DOFS
+from hexapod_ros.app.measured_input import (INPUTS, choose_input, imu_acceleration_spectrum, imu_on_grid, imu_uniform,
+                                            measured_on_grid)
+from hexapod_ros.contract import DOFS, IMU_TOPIC, SATURATION_TOPIC, SETPOINT_CHANNELS, WRENCH_CHANNELS, WRENCH_TOPIC
 from hexapod_ros.core.loadcell import (cg_about_datum, gravity_in_body, gravity_in_datum_home, solid_mass_matrix,
                                        wrench_transform_matrix)
 from hexapod_ros.core.lpm import LpmError, average_realizations, frm_realization, local_polynomial
 from hexapod_ros.core.matrices import damping, estimate_delay, frm_from_dynamic_mass, remove_delay, total_mass
-from hexapod_ros.io.bags import IMU_TOPIC
-from hexapod_ros.app.measured_input import (INPUTS, choose_input, imu_acceleration_spectrum, imu_on_grid, imu_uniform,
-                                       measured_on_grid)
+from hexapod_ros.io.bags import read_bag, segment_experiments
+from hexapod_ros.io.setup import parse_setup
 
-__all__ = ["IdentificationError", "ExperimentData", "Identification", "identify", "identify_bag",
-           "read_experiments", "identification_json"]
+__all__ = ["IdentificationError", "ExperimentData", "Identification", "identify", "read_experiments",
+           "experiment_data", "identification_json"]
 
 
 class IdentificationError(ValueError):
@@ -240,15 +244,15 @@ def align_experiment(ex: ExperimentData, warnings: list, missing_in=None, input_
     if sat.any():
         n_sat = int(ex.w_saturated[j0:j0 + P_w * Nw].sum())
         warnings.append(f"experiment {eid}: periods {np.flatnonzero(sat).tolist()} have saturated load-cell samples "
-                        f"({n_sat} flagged on /loadcell/saturation): left out; using periods {p0}..{p0 + Pu - 1}")
+                        f"({n_sat} flagged on {SATURATION_TOPIC}): left out; using periods {p0}..{p0 + Pu - 1}")
         excluded.append({"experiment": eid, "periods": np.flatnonzero(sat).tolist(), "reason": "saturated",
                          "samples": n_sat})
         why.append(f"periods {np.flatnonzero(sat).tolist()} saturated ({n_sat} samples flagged on "
-                   f"/loadcell/saturation)")
+                   f"{SATURATION_TOPIC})")
     if unknown.any():
         n_unk = int(ex.w_saturation_unknown[j0:j0 + P_w * Nw].sum())
         warnings.append(f"experiment {eid}: periods {np.flatnonzero(unknown).tolist()} have {n_unk} wrench samples "
-                        "without a valid /loadcell/saturation flag (block lost or not aligned with the wrench by "
+                        f"without a valid {SATURATION_TOPIC} flag (block lost or not aligned with the wrench by "
                         f"first_index, or NaN): they may be saturated, left out; using periods {p0}..{p0 + Pu - 1}")
         excluded.append({"experiment": eid, "periods": np.flatnonzero(unknown).tolist(),
                          "reason": "saturation unknown", "samples": n_unk})
@@ -351,7 +355,7 @@ def _prepare(ex: ExperimentData, setup, warnings: list, servo_time_constant_s: f
             "dofs": dofs, "rotates": bool(np.any(sp_rec[:, 3:])), "n": Pu * Nw, "n_keep": n_keep,
             "realization": int(_design_value(d, "realization", eid)), "extra_delay": float(extra_delay_s),
             "excluded": al.excluded, "input": kind, "input_reason": reason,
-            "alignment": ex.alignment.get("/loadcell/wrench", "stamps")}
+            "alignment": ex.alignment.get(WRENCH_TOPIC, "stamps")}
     if kind == "imu":
         prep["alignment"] += f"; {IMU_TOPIC}:stamps"
     if measured is not None:
@@ -632,7 +636,6 @@ def _saturated_samples(eid: str, wrench_slice, saturation) -> tuple:
     published by the load cell node with the wrench's ``first_index`` and rate), and the samples it has no finite
     flag for (its block lost or misaligned, NaN). (None, None) without the stream. A stream at another rate, or
     with other channels, cannot be aligned: :class:`IdentificationError` naming it."""
-    from hexapod_ros.io.bags import SATURATION_TOPIC
     if saturation is None or wrench_slice.index.size == 0:
         return None, None
     if tuple(saturation.channels) != ("saturated",):
@@ -660,7 +663,6 @@ def _saturated_samples(eid: str, wrench_slice, saturation) -> tuple:
 def experiment_data(record, saturation=None) -> ExperimentData:
     """An :class:`ExperimentData` from one :class:`hexapod_ros.io.bags.ExperimentRecord`; ``saturation``: the
     bag's ``/loadcell/saturation`` :class:`hexapod_ros.io.bags.Stream` (optional)."""
-    from hexapod_ros.io.bags import SETPOINT_CHANNELS, WRENCH_CHANNELS
     for sl, want in ((record.setpoint, SETPOINT_CHANNELS), (record.wrench, WRENCH_CHANNELS)):
         if tuple(sl.channels) != tuple(want):
             raise IdentificationError(f"experiment {record.experiment_id}: {sl.topic} has channels "
@@ -691,8 +693,6 @@ def experiment_data(record, saturation=None) -> ExperimentData:
 def read_experiments(path, setup=None):
     """A contract bag's finished experiments: ``(ExperimentData list, setup, recording warnings)``; ``setup``
     overrides the bag's ``/hexapod/setup``. Raises :class:`IdentificationError` without a set-up or an experiment."""
-    from hexapod_ros.io.bags import SATURATION_TOPIC, read_bag, segment_experiments
-    from hexapod_ros.io.setup import parse_setup
     rec = read_bag(path)
     warnings = list(rec.warnings)
     if setup is None:
@@ -705,21 +705,3 @@ def read_experiments(path, setup=None):
                                   + (f": {'; '.join(warnings)}" if warnings else ""))
     saturation = rec.streams.get(SATURATION_TOPIC)
     return [experiment_data(r, saturation) for r in records], setup, warnings
-
-
-def identify_bag(path, *, setup=None, progress=None, model_effects=None, **options):
-    """Read a contract bag and identify it: returns ``(Identification, setup)``.
-
-    ``setup`` (a parsed :class:`hexapod_ros.io.setup.Setup`) overrides the bag's ``/hexapod/setup``.
-    ``model_effects`` (a model file's ``effects``, :func:`hexapod_ros.app.diagnosis.load_model_file`) corrects the
-    data first (:func:`hexapod_ros.app.diagnosis.corrected_inputs`); its delay replaces ``delay`` on the commanded input
-    (``identify(motion_delay_s=...)``)."""
-    experiments, setup, warnings = read_experiments(path, setup)
-    if model_effects:
-        from hexapod_ros.app.diagnosis import corrected_inputs
-        experiments, setup, extra = corrected_inputs(experiments, setup, model_effects)
-        options.update(extra)
-        warnings.append(f"corrected by the model's effects {sorted(model_effects)} before estimating")
-    ident = identify(experiments, setup, progress=progress, **options)
-    ident.warnings[:0] = warnings
-    return ident, setup

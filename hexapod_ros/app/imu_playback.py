@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from hexapod_ros.core.geometry import load_hexapod
+from hexapod_ros.io.hexapod_file import load_hexapod
 from hexapod_ros.core.kinematics import Datum, inverse_kinematics
 from hexapod_ros.hardware.imu import BMI088_NOISE, FakeImu, ImuConfigError
 from hexapod_ros.app.measured_input import lagrange4

@@ -20,11 +20,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from hexapod_ros.core.geometry import load_hexapod
+from hexapod_ros.contract import MEASURED_POSE_TOPIC, SETPOINT_CHANNELS, SETPOINT_FRAME, SETPOINT_UNITS
+from hexapod_ros.io.hexapod_file import load_hexapod
 from hexapod_ros.core.kinematics import Datum, forward_kinematics, inverse_kinematics, pose_jacobian
 from hexapod_ros.hardware.fake_galil import AxisModel
 from hexapod_ros.hardware.galil_timebase import servo_period_s
-from hexapod_ros.io import bags
 from hexapod_ros.app.measured_input import lagrange4
 
 __all__ = ["ServoPlayback"]
@@ -104,12 +104,12 @@ class ServoPlayback:
             self._write(writer, self.next_index, np.zeros((n0 - self.next_index, 6)))
         self._write(writer, n0, measured)
         self.next_index = n1
-        writer.write_trigger_edge(trigger_ns, experiment_id, bags.MEASURED_POSE_TOPIC, n_trig, frac)
+        writer.write_trigger_edge(trigger_ns, experiment_id, MEASURED_POSE_TOPIC, n_trig, frac)
         true_poses = self._poses(true)
         played, _ = lagrange4(float(t[0]), 1.0 / self.T, true_poses, None, t_sp)
         return played
 
     def _write(self, writer, first_index: int, data: np.ndarray) -> None:
         stamp0 = self.origin_ns + round(first_index * self.T * _NS)
-        writer.write_blocks(bags.MEASURED_POSE_TOPIC, stamp0, self.sample_rate, bags.SETPOINT_CHANNELS,
-                            bags.SETPOINT_UNITS, bags.SETPOINT_FRAME, data, first_index, self.block_size)
+        writer.write_blocks(MEASURED_POSE_TOPIC, stamp0, self.sample_rate, SETPOINT_CHANNELS,
+                            SETPOINT_UNITS, SETPOINT_FRAME, data, first_index, self.block_size)

@@ -42,37 +42,38 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
-from hexapod_ros.cli.errors import Parser, check_in_path, check_out_dir, number, run, whole
-from hexapod_ros.io.config import ConfigError, read_text
-from hexapod_ros.hardware.imu import RATE_RANGE as IMU_RATE_RANGE
+from hexapod_ros.app.campaign import CLOCK_ORIGIN_NS, simulate_campaign
+from hexapod_ros.app.diagnosis import diagnose_bag, diagnosis_json, load_model_file, summary_lines, write_model_file
+from hexapod_ros.app.identification import identify as identify_fn
+from hexapod_ros.app.imu_playback import DEFAULT_IMU_RATE, ImuPlayback
 from hexapod_ros.app.measured_input import INPUTS
+from hexapod_ros.app.servo_playback import ServoPlayback
+from hexapod_ros.app.sysid_job import MAX_DELAY_S, check_delay, predicted_matrices, run_identify
+from hexapod_ros.cli.errors import Parser, check_in_path, check_out_dir, number, run, whole
+from hexapod_ros.contract import DOFS
+from hexapod_ros.core.effects import analyse, corrected_inputs, effects_to_model
+from hexapod_ros.core.twin import TwinModel
+from hexapod_ros.hardware.imu import RATE_RANGE as IMU_RATE_RANGE
+from hexapod_ros.io import hydro_file as hydro
+from hexapod_ros.io.config import ConfigError, read_text
+from hexapod_ros.io.design import load_design
+from hexapod_ros.io.diagnosis_plots import plot_line_ratios, plot_residual_spectra
+from hexapod_ros.io.setup import load_setup
 
-__all__ = ["main", "MAX_DELAY_S", "check_delay"]
+__all__ = ["main", "MAX_DELAY_S", "check_delay", "run_identify", "run_diagnose"]
 
 PROG = "hexapod-sysid"
-#: Largest delay accepted (s): the paper's is 41.1 ms; a second is far beyond any servo or trigger lag of the rig.
-MAX_DELAY_S = 1.0
 #: The NI 9239's highest rate (50 kS/s), the top of the wrench rates ``simulate`` accepts.
 MAX_WRENCH_RATE_HZ = 50000.0
 #: ``--input`` choices
 INPUT_CHOICES = INPUTS
 
 
-def check_delay(value, where: str) -> float:
-    """A delay in [0, MAX_DELAY_S] s (the wrench lags its command; contract: ``delay_s`` > 0), naming ``where``."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
-        raise ConfigError(f"{where}: expected a delay in seconds, got {value!r}")
-    if not 0.0 <= value <= MAX_DELAY_S:
-        raise ConfigError(f"{where}: expected 0 to {MAX_DELAY_S:g} s (the motion follows its command; the paper's "
-                          f"delay is 0.0411 s), got {value:g}")
-    return float(value)
-
-
 def _bar(total: int, desc: str, quiet: bool):
     if quiet:
         return None, lambda: None
-    from tqdm import tqdm
     bar = tqdm(total=total, desc=desc, unit="exp", file=sys.stderr, leave=False)
     state = {"n": 0}
 
@@ -81,23 +82,6 @@ def _bar(total: int, desc: str, quiet: bool):
         bar.update(done - state["n"])
         state["n"] = done
     return step, bar.close
-
-
-def _prediction(setup, solid_mass, quiet: bool):
-    """(f, total mass (F, 6, 6), damping (F, 6, 6), source) of the set-up's prediction (``solid_mass`` plus the
-    added mass), or None."""
-    from hexapod_ros.core import hydro
-    if setup.fluid is None:
-        return None
-    computed = setup.hydrodynamics is None
-    hd = hydro.from_setup(setup)
-    if hd is None:
-        return None
-    if computed and not quiet:
-        print(f"hexapod-sysid: no hydrodynamics in the set-up: computed with capytaine from its geometry "
-              f"({hd.source})", file=sys.stderr)
-    f = np.asarray(hd.frequencies_hz, dtype=float)
-    return f, solid_mass[None] + hd.added_mass, hd.damping, hd.source
 
 
 def _delay_option(args):
@@ -119,62 +103,11 @@ def _delay_option(args):
     return check_delay(value, "--delay")
 
 
-def run_identify(bag, out, *, setup_file=None, delay="auto", degree=2, plots=True, prediction=True,
-                 quiet=True, progress=None, model_file=None, input=None):  # noqa: A002 - the option's name
-    """Identify ``bag`` and write ``out``/identification.json, .npz and the plots; returns ``(ident, doc, pred)``.
-    Shared by the command line and the sysid node."""
-    from hexapod_ros.app.identification import identification_json, identify_bag
-    from hexapod_ros.io.setup import load_setup
-    if delay not in ("auto", "none"):
-        delay = check_delay(delay, "delay")
-    check_out_dir(out)
-    check_in_path(bag, "bag", directory_ok=True)
-    setup = load_setup(setup_file) if setup_file else None
-    effects = None
-    if model_file:
-        from hexapod_ros.app.diagnosis import load_model_file
-        effects = load_model_file(model_file)
-    ident, setup = identify_bag(bag, setup=setup, delay=delay, degree=degree, progress=progress,
-                                model_effects=effects, input=input)
-    if setup.fluid is not None and delay == "auto" and not (effects and "time_delay" in effects):
-        ident.warnings.append("wet body with delay auto: the phase of the radiation damping cannot be told from a "
-                              "delay; for the damping pass the dry run's delay (--delay-from its identification.json)")
-    pred = _prediction(setup, ident.solid_mass, quiet) if prediction else None
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    extra = {"bag": str(bag)}
-    if model_file:
-        extra["model"] = str(model_file)
-    if pred is not None:
-        extra["prediction_source"] = pred[3]
-    doc = identification_json(ident, extra)
-    (out / "identification.json").write_text(json.dumps(doc, indent=1, allow_nan=False) + "\n")
-    arrays = dict(frequencies_hz=ident.frequencies_hz, H=ident.H, H_std=ident.H_std, G=ident.G, G_std=ident.G_std,
-                  total_mass=ident.total_mass, damping=ident.damping, added_mass=ident.added_mass,
-                  solid_mass=ident.solid_mass, delay_s=ident.delay_s, excited_dofs=np.array(ident.excited_dofs))
-    if ident.H_std_total is not None:
-        arrays["H_std_total"] = ident.H_std_total
-    if ident.H_realizations is not None:
-        arrays["H_realizations"] = ident.H_realizations
-    if pred is not None:
-        arrays.update(prediction_frequencies_hz=pred[0], prediction_total_mass=pred[1], prediction_damping=pred[2])
-    np.savez_compressed(out / "identification.npz", **arrays)
-    if plots:
-        from hexapod_ros.io.sysid_plots import write_identification_plots
-        used = "/".join(sorted({v["input"] for v in ident.inputs.values()})) or "commanded"
-        aligned = "/".join(sorted({a.split(":")[0] for a in ident.alignment.values()})) or "stamps"
-        write_identification_plots(out, ident, None if pred is None else pred[:3],
-                                   f"({Path(bag).name}; input {used}, aligned by {aligned})")
-    return ident, doc, pred
-
-
 def _check_inputs(args) -> None:
     """Read the set-up and model files named by the options before any progress bar or computation."""
-    from hexapod_ros.io.setup import load_setup
     if args.setup:
         load_setup(args.setup)
     if getattr(args, "model", None):
-        from hexapod_ros.app.diagnosis import load_model_file
         read_text(args.model)  # names the file when it is a directory or not UTF-8
         load_model_file(args.model)
 
@@ -206,7 +139,6 @@ def input_lines(ident) -> list:
 
 
 def _summary(ident, pred) -> None:
-    from hexapod_ros.core.geometry import DOFS
     print("\n".join(input_lines(ident)))
     f = ident.frequencies_hz
     print(f"{f.size} lines {f[0]:.2f}-{f[-1]:.2f} Hz, DOFs {' '.join(ident.excited_dofs)}, "
@@ -225,11 +157,6 @@ def _summary(ident, pred) -> None:
 
 
 def cmd_simulate(args) -> int:
-    from hexapod_ros.app.campaign import simulate_campaign
-    from hexapod_ros.core import hydro
-    from hexapod_ros.core.twin import TwinModel
-    from hexapod_ros.io.design import load_design
-    from hexapod_ros.io.setup import load_setup
     check_out_dir(args.out, new=True)
     _check_inputs(args)
     design = load_design(args.design)
@@ -252,13 +179,9 @@ def cmd_simulate(args) -> int:
         delay_s=args.delay, servo_time_constant_s=args.servo_lag, hydro_method=args.hydro_method,
         drift=np.array([args.drift] * 3 + [args.drift * 0.1] * 3))
     if args.model:
-        from hexapod_ros.core.diagnosis import effects_to_model
-        from hexapod_ros.app.diagnosis import load_model_file
         model = effects_to_model(model, load_model_file(args.model))
     imu = None
     if args.imu:
-        from hexapod_ros.app.campaign import CLOCK_ORIGIN_NS
-        from hexapod_ros.app.imu_playback import DEFAULT_IMU_RATE, ImuPlayback
         if setup.imu_in_platform is None:
             raise ConfigError(f"--imu: {args.setup}: imu_in_platform: missing (the IMU's pose in platform)")
         imu = ImuPlayback(setup, origin_ns=CLOCK_ORIGIN_NS, rate=args.imu_rate or DEFAULT_IMU_RATE, seed=args.seed)
@@ -266,8 +189,6 @@ def cmd_simulate(args) -> int:
         raise ConfigError("--imu-rate: only with --imu")
     motion = None
     if args.measured:
-        from hexapod_ros.app.campaign import CLOCK_ORIGIN_NS
-        from hexapod_ros.app.servo_playback import ServoPlayback
         motion = ServoPlayback(setup, origin_ns=CLOCK_ORIGIN_NS)
     step, close = _bar(design.n_experiments, "simulate", args.quiet)
     try:
@@ -282,7 +203,6 @@ def cmd_simulate(args) -> int:
 
 def _errors_against(ident, ref) -> dict:
     """Mass and damping errors of an identification's excited diagonal against a reference (f, M, C)."""
-    from hexapod_ros.core.geometry import DOFS
     f = ident.frequencies_hz
     out = {}
     for d in ident.excited_dofs:
@@ -301,9 +221,6 @@ def _errors_against(ident, ref) -> dict:
 def run_diagnose(bag, out, *, setup_file=None, effects=None, min_gain=0.01, identify=True, plots=True,
                  progress=None, input=None):  # noqa: A002 - the option's name
     """Diagnose ``bag`` and write ``out``/diagnosis.json, model.yaml, report.md and the plots; returns the doc."""
-    from hexapod_ros.core import diagnosis as core
-    from hexapod_ros.app.diagnosis import corrected_inputs, diagnose_bag, diagnosis_json, write_model_file
-    from hexapod_ros.io.setup import load_setup
     if not (isinstance(min_gain, (int, float)) and 0.0 <= min_gain < 1.0):
         raise ConfigError(f"min_gain: expected 0 to less than 1 (a share of the misfit beyond noise), got {min_gain!r}")
     check_out_dir(out)
@@ -315,16 +232,15 @@ def run_diagnose(bag, out, *, setup_file=None, effects=None, min_gain=0.01, iden
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     extra = {"bag": str(bag), "warnings": warnings,
-             "analysis": {"baseline": core.analyse(diag.base, data), "extended": core.analyse(diag.model, data)}}
+             "analysis": {"baseline": analyse(diag.base, data), "extended": analyse(diag.model, data)}}
     write_model_file(out / "model.yaml", diag.effects(), source=str(bag))
     if identify:
-        from hexapod_ros.app.identification import identify as identify_fn
         if progress is not None:
             progress("identifying before and after the corrections")
         before = identify_fn(experiments, setup, input=input)
         ex2, setup2, opts = corrected_inputs(experiments, setup, diag.effects())
         after = identify_fn(ex2, setup2, input=input, **opts)
-        pred = _prediction(setup, before.solid_mass, True)
+        pred = predicted_matrices(setup, before.solid_mass, True)
         if pred is None:  # dry: the solid body, no damping
             f = before.frequencies_hz
             ref = (f, np.repeat(before.solid_mass[None], f.size, axis=0), np.zeros((f.size, 6, 6)), "solid mass")
@@ -338,7 +254,6 @@ def run_diagnose(bag, out, *, setup_file=None, effects=None, min_gain=0.01, iden
     doc = diagnosis_json(diag, extra)
     (out / "diagnosis.json").write_text(json.dumps(doc, indent=1, allow_nan=False) + "\n")
     if plots:
-        from hexapod_ros.io.diagnosis_plots import plot_line_ratios, plot_residual_spectra
         plot_residual_spectra(out / "residual_spectra.png", diag.base, diag.model, data, f"({Path(bag).name})")
         plot_line_ratios(out / "line_ratios.png", diag.base, diag.model, data, f"({Path(bag).name})")
     (out / "report.md").write_text(_report(doc, diag, plots))
@@ -408,8 +323,6 @@ def _params_text(params: dict, unc: dict) -> str:
 
 
 def cmd_diagnose(args) -> int:
-    from hexapod_ros.app.diagnosis import summary_lines
-
     check_out_dir(args.out)
     check_in_path(args.bag, "bag", directory_ok=True)
 

@@ -15,7 +15,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from hexapod_ros.core.diagnosis import CHANNELS, line_ratio, simulate_data
+from hexapod_ros.core.effects import CHANNELS, line_ratio, simulate_data
 
 __all__ = ["plot_residual_spectra", "plot_line_ratios"]
 _UNITS = ("N", "N", "N", "N m", "N m", "N m")

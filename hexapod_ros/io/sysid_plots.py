@@ -13,7 +13,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from hexapod_ros.core.geometry import DOFS
+from hexapod_ros.contract import DOFS
 
 __all__ = ["plot_matrix_grid", "plot_frf", "write_identification_plots"]
 
