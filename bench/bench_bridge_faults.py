@@ -22,8 +22,8 @@ import numpy as np
 
 from hexapod_ros.app.bridge import GalilBridge, Gate, Request
 from hexapod_ros.app.bridge.gate import ACTUATORS
-from hexapod_ros.core.clearance import table_for_hexapod
-from hexapod_ros.core.geometry import load_hexapod
+from hexapod_ros.io.clearance_file import table_for_hexapod
+from hexapod_ros.io.hexapod_file import load_hexapod
 from hexapod_ros.core.kinematics import Datum, inverse_kinematics
 from hexapod_ros.hardware.fake_galil import FakeGalil
 from hexapod_ros.hardware.galil import GalilClient

@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from hexapod_ros.core.geometry import load_hexapod
+from hexapod_ros.io.hexapod_file import load_hexapod
 from hexapod_ros.hardware.fake_galil import FakeGalil
 from hexapod_ros.hardware.galil import QUEUE_AHEAD_S, ContourStreamer, CountScale, GalilClient, StreamAborted
 from hexapod_ros.hardware.galil_protection import HEARTBEAT_TIMEOUT_S, Protection

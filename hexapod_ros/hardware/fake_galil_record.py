@@ -24,7 +24,7 @@ import select
 import socket
 import threading
 
-from .galil_record import DR_MAX, DR_MIN, AxisRecord, Record, encode_record
+from hexapod_ros.hardware.galil_record import DR_MAX, DR_MIN, AxisRecord, Record, encode_record
 
 __all__ = ["FakeDataRecord"]
 

@@ -21,7 +21,7 @@ import time
 
 from hexapod_ros.contract import SERVO_STREAM, TRIGGER_LINE_TOPIC, TRUTH_TOPIC  # noqa: F401  (re-exported for now)
 
-__all__ = ["now_ns"]
+__all__ = ["now_ns", "SERVO_STREAM", "TRIGGER_LINE_TOPIC", "TRUTH_TOPIC"]
 
 
 def now_ns() -> int:

@@ -41,7 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .galil_timebase import servo_period_s
+from hexapod_ros.hardware.galil_timebase import servo_period_s
 
 V_HEARTBEAT = "hxhb"  # TIME of the host's last heartbeat
 V_TIMEOUT = "hxto"  # heartbeat timeout, samples of TIME

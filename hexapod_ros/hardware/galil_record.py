@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .galil_timebase import servo_period_s
+from hexapod_ros.hardware.galil_timebase import servo_period_s
 
 __all__ = ["AxisRecord", "Record", "RecordError", "RecordStream", "decode_record", "encode_record", "DR_MIN",
            "DR_MAX", "GENERAL_SIZE", "AXIS_SIZE", "record_size", "SampleUnwrapper", "UDP_PORT"]

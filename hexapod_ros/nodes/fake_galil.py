@@ -22,8 +22,9 @@ from functools import partial
 
 from rclpy.node import Node
 
+from hexapod_ros.contract import TRIGGER_LINE_TOPIC, TRUTH_TOPIC
 from hexapod_ros.io.config import ConfigError
-from hexapod_ros.core.geometry import load_hexapod
+from hexapod_ros.io.hexapod_file import load_hexapod
 from hexapod_ros.hardware.fake_galil import FakeGalil
 from hexapod_ros.hardware.realtime import make_realtime
 from hexapod_ros.nodes.common import ParameterError, declare_parameters, run_node
@@ -36,9 +37,10 @@ PARAMETERS = {
     "motion_delay_s": (0.0411, "s between the trigger and the start of motion"),
     "homed": (False, "start as if homed before (tests); else the bridge's ~/home"),
     "hexapod_config": ("", "hexapod YAML ('' = config/hexapod.yaml)"),
-    "truth_period_s": (0.05, "publishing period of /fake/actuator_truth, s"),
-    "trigger_output": (1, "output bit whose rising edges go out on /fake/trigger_line (the bridge's trigger_output)"),
-    "trigger_period_s": (0.01, "how often the fake's edge record is read for /fake/trigger_line, s"),
+    "truth_period_s": (0.05, f"publishing period of {TRUTH_TOPIC}, s"),
+    "trigger_output": (1, f"output bit whose rising edges go out on {TRIGGER_LINE_TOPIC} (the bridge's "
+                          "trigger_output)"),
+    "trigger_period_s": (0.01, f"how often the fake's edge record is read for {TRIGGER_LINE_TOPIC}, s"),
     "realtime_priority": (30, "SCHED_FIFO priority of the fake's threads (0 = the default policy): a controller is "
                               "real-time hardware, its servo clock must not wait for a loaded host's scheduler"),
 }

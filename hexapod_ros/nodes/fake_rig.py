@@ -5,8 +5,8 @@ from __future__ import annotations
 from builtin_interfaces.msg import Time
 from hexapod_msgs.msg import SampleBlock, TriggerEdge
 
-from hexapod_ros.contract import ACTUATOR_CHANNELS, ACTUATOR_UNITS, SETPOINT_FRAME, TRIGGER_LINE_TOPIC, TRUTH_TOPIC
-from hexapod_ros.hardware.fake_timeline import SERVO_STREAM
+from hexapod_ros.contract import (ACTUATOR_CHANNELS, ACTUATOR_UNITS, SERVO_STREAM, SETPOINT_FRAME, TRIGGER_LINE_TOPIC,
+                                  TRUTH_TOPIC)
 from hexapod_ros.nodes.common import make_sample_block, qos
 
 __all__ = ["FakeTruth", "FakeTriggerLine"]

@@ -25,7 +25,6 @@ from hexapod_ros.app.bridge.gate import Gate, Refused, Request
 from hexapod_ros.app.bridge.state import BridgeState
 from hexapod_ros.app.bridge.worker import Worker, limit_text
 from hexapod_ros.hardware.galil import ALL, QUEUE_AHEAD_S, ContourStreamer, GalilClient, GalilError
-
 from hexapod_ros.hardware.galil_protection import Protection
 
 __all__ = ["GalilBridge"]
@@ -273,14 +272,14 @@ class GalilBridge:
         self._polls += 1
         try:
             with self.poll_lock:
-                tp, lf, lr = c.commands([f"TP {ALL}", c._limit_query("F"), c._limit_query("R")])
+                tp, lf, lr = c.commands([f"TP {ALL}", *c.limit_queries()])
                 stalled = self.state.phase == "streaming" and self.worker.age_s > STREAM_STALL_S
                 if self.protection is not None and not stalled:
                     c.heartbeat()
                 if self._polls % 50 == 0:
                     self.state.homed = bool(c.homed()) and not self._home_interrupted
-            L = c.scale.to_metres(c._six_ints(tp, "TP"))
-            fwd, rev = c._parse_limits(lf, lr)
+            L = c.scale.to_metres(c.six_ints(tp, "TP"))
+            fwd, rev = c.parse_limits(lf, lr)
         except (GalilError, OSError) as exc:
             self.feedback_error = f"feedback lost: {exc}"
             return None

@@ -20,15 +20,16 @@ from typing import Sequence
 
 import numpy as np
 
+from hexapod_ros.contract import ACTUATOR_CHANNELS
 from hexapod_ros.core.geometry import Hexapod
 from hexapod_ros.core.kinematics import Datum, KinematicsError, forward_kinematics, inverse_kinematics, pose_jacobian
 from hexapod_ros.core.limits import TrajectoryError, check_trajectory
-from hexapod_ros.hardware.galil_timebase import servo_period_s
-from hexapod_ros.hardware.galil import dt_exponent, resample
+from hexapod_ros.hardware.galil_segments import resample
+from hexapod_ros.hardware.galil_timebase import dt_exponent, servo_period_s
 
 __all__ = ["ACTUATORS", "Request", "Checked", "Refused", "Gate"]
 
-ACTUATORS = ("a1", "a2", "a3", "a4", "a5", "a6")
+ACTUATORS = ACTUATOR_CHANNELS  # the trajectory's actuator names, in order
 FK_CHUNK = 50_000  # samples per forward-kinematics block: bounds the (N, 6, 6) Jacobians to ~15 MB
 
 

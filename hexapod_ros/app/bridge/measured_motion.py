@@ -31,12 +31,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hexapod_ros.contract import MEASURED_POSE_TOPIC
 from hexapod_ros.core.geometry import Hexapod
 from hexapod_ros.core.kinematics import Datum, KinematicsError, forward_kinematics
 from hexapod_ros.hardware.galil import CountScale, GalilError
 from hexapod_ros.hardware.galil_record import RecordStream
 from hexapod_ros.hardware.trigger_edge import EdgeMatcher
-from hexapod_ros.io.bags import MEASURED_POSE_TOPIC
 
 __all__ = ["PoseBlock", "Edge", "MeasuredMotion", "MeasuredMotionFeed"]
 
