@@ -28,13 +28,12 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from hexapod_ros.contract import GAUGE_CHANNELS, WRENCH_CHANNELS, WRENCH_UNITS  # re-exported
+
 __all__ = ["Calibration", "CalibrationError", "frame_transform_matrix", "rotation_rzyx", "NI9239_RANGE_V",
            "GAUGE_CHANNELS", "WRENCH_CHANNELS", "WRENCH_UNITS"]
 
 NI9239_RANGE_V = 10.0
-GAUGE_CHANNELS = ("g0", "g1", "g2", "g3", "g4", "g5")
-WRENCH_CHANNELS = ("fx", "fy", "fz", "tx", "ty", "tz")
-WRENCH_UNITS = ("N", "N", "N", "N.m", "N.m", "N.m")
 
 
 class CalibrationError(ValueError):

@@ -12,12 +12,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from hexapod_ros.contract import WRENCH_CHANNELS
 from hexapod_ros.core.kinematics import rotation_matrix
 
 __all__ = ["skew", "wrench_transform_matrix", "solid_mass_matrix", "weight_wrench", "gravity_in_body",
            "cg_about_datum", "gravity_in_datum_home", "FORCE_CHANNELS"]
 
-FORCE_CHANNELS = ("fx", "fy", "fz", "tx", "ty", "tz")
+#: the wrench channels (the contract's)
+FORCE_CHANNELS = WRENCH_CHANNELS
 
 
 def skew(v) -> np.ndarray:

@@ -37,6 +37,7 @@ import numpy as np
 
 from hexapod_ros.core.calibration import NI9239_RANGE_V, Calibration
 from hexapod_ros.hardware import fake_timeline
+from hexapod_ros.hardware.backend import Lifecycle
 from hexapod_ros.hardware.trigger_edge import edges_in_counts
 
 __all__ = ["DaqError", "DaqConfigError", "DaqUnavailableError", "DaqBackend", "FakeDaqBackend", "NidaqmxBackend",
@@ -93,34 +94,23 @@ def check_sample_rate(rate: float) -> float:
                          f"({allowed[-1]:.6g} .. {allowed[0]:.6g} S/s); nearest: {words}")
 
 
-class DaqBackend(ABC):
-    """A six-channel voltage acquisition (see the module docstring)."""
+class DaqBackend(Lifecycle, ABC):
+    """A six-channel voltage acquisition (see the module docstring); its lifecycle: :class:`~hexapod_ros.hardware.
+    backend.Lifecycle`."""
+
+    error = DaqError
 
     def __init__(self, clock: Callable[[], int] = time.time_ns):
-        self.clock = clock
+        super().__init__(clock)
         self.channels: tuple[str, ...] = ()
         self.sample_rate = 0.0
         self.samples_per_callback = 0
         self.start_trigger: str | None = None
         self.on_edge: EdgeCallback | None = None
-        self._configured = False
-        self._running = False
-        self._closed = False
-
-    @property
-    def configured(self) -> bool:
-        return self._configured
-
-    @property
-    def running(self) -> bool:
-        return self._running
 
     def configure(self, channels: Sequence[str], sample_rate: float, samples_per_callback: int,
                   start_trigger: str | None = None) -> None:
-        if self._closed:
-            raise DaqError("configure: the backend is closed")
-        if self._running:
-            raise DaqError("configure: stop the acquisition first")
+        self._check_configure()
         ch = tuple(str(c) for c in channels)
         if len(ch) != 6 or len(set(ch)) != 6 or not all(ch):
             raise DaqConfigError(f"channels: expected 6 distinct non-empty names, got {list(ch)}")
@@ -136,10 +126,7 @@ class DaqBackend(ABC):
 
     def start(self, callback: Callback, on_error: Callable[[BaseException], None] | None = None,
               on_edge: EdgeCallback | None = None) -> None:
-        if not self._configured:
-            raise DaqError("start: configure() first")
-        if self._running:
-            raise DaqError("start: already running")
+        self._check_start()
         self.on_edge = on_edge
         self._running = True
         try:
@@ -147,21 +134,6 @@ class DaqBackend(ABC):
         except BaseException:
             self._running = False
             raise
-
-    def stop(self) -> None:
-        if self._running:
-            try:
-                self._stop()
-            finally:
-                self._running = False
-
-    def close(self) -> None:
-        if not self._closed:
-            try:
-                self.stop()
-                self._close()
-            finally:
-                self._closed = True
 
     # ----------------------------------------------------------------------------------------- for subclasses
     def _configure(self, channels, rate, n, trigger) -> None:  # pragma: no cover - optional hook
@@ -172,9 +144,6 @@ class DaqBackend(ABC):
 
     @abstractmethod
     def _stop(self) -> None: ...
-
-    def _close(self) -> None:  # pragma: no cover - optional hook
-        pass
 
 
 # ------------------------------------------------------------------------------------------------------ the fake
@@ -405,7 +374,7 @@ class NidaqmxBackend(DaqBackend):
         super().__init__(clock)
         try:
             import nidaqmx  # noqa: F401  (lazy: only this backend needs it)
-            import nidaqmx.system
+            import nidaqmx.system  # optional, as above
         except ImportError as exc:
             raise DaqUnavailableError(f"backend 'nidaqmx': the nidaqmx Python package is not installed ({exc}); "
                                       "install it (pip install nidaqmx) or use backend 'fake'") from exc
@@ -426,7 +395,7 @@ class NidaqmxBackend(DaqBackend):
     def _configure(self, channels, rate, n, trigger):
         self._close()
         nidaqmx = self._nidaqmx
-        from nidaqmx.constants import AcquisitionType, CountDirection, Edge
+        from nidaqmx.constants import AcquisitionType, CountDirection, Edge  # optional: only this backend needs it
 
         task = nidaqmx.Task()
         ctr = None
@@ -453,7 +422,7 @@ class NidaqmxBackend(DaqBackend):
         self._task, self._ctr_task = task, ctr
 
     def _start(self, callback, on_error):
-        from nidaqmx.stream_readers import AnalogMultiChannelReader, CounterReader
+        from nidaqmx.stream_readers import AnalogMultiChannelReader, CounterReader  # optional, as above
 
         task, ctr, n, fs = self._task, self._ctr_task, self.samples_per_callback, self.sample_rate
         period_ns = 1e9 / fs

@@ -54,6 +54,7 @@ from scipy import signal
 from hexapod_ros.core.dynamics import GRAVITY
 from hexapod_ros.core.imu_kinematics import fd_weights, imu_motion_readings
 from hexapod_ros.core.kinematics import Datum, KinematicsError, forward_kinematics
+from hexapod_ros.hardware.backend import Lifecycle
 from hexapod_ros.hardware.fake_timeline import now_ns
 
 __all__ = ["ImuError", "ImuConfigError", "ImuSamples", "ImuNoise", "ImuBackend", "FakeImu", "LowPass", "RATE_RANGE",
@@ -182,23 +183,18 @@ BMI088_NOISE = ImuNoise(accel_density=160e-6 * GRAVITY, gyro_density=math.radian
                         accel_bias=20e-3 * GRAVITY, gyro_bias=math.radians(1.0))
 
 
-class ImuBackend(ABC):
-    """A six-axis IMU (see the module docstring)."""
+class ImuBackend(Lifecycle, ABC):
+    """A six-axis IMU (see the module docstring); its lifecycle: :class:`~hexapod_ros.hardware.backend.Lifecycle`."""
+
+    error = ImuError
+    what_closes = what_runs = "IMU"
 
     def __init__(self, clock: Callable[[], int] = now_ns):
-        self.clock = clock
+        super().__init__(clock)
         self.rate = 0.0
-        self._configured = self._running = self._closed = False
-
-    @property
-    def running(self) -> bool:
-        return self._running
 
     def configure(self, rate: float) -> None:
-        if self._closed:
-            raise ImuError("configure: the IMU is closed")
-        if self._running:
-            raise ImuError("configure: stop the IMU first")
+        self._check_configure()
         try:
             r = float(rate)
         except (TypeError, ValueError):
@@ -211,33 +207,15 @@ class ImuBackend(ABC):
         self._configured = True
 
     def start(self, callback: Callable[[ImuSamples], None], **kwargs) -> None:
-        if not self._configured:
-            raise ImuError("start: configure() first")
-        if self._running:
-            raise ImuError("start: already running")
+        self._check_start()
         self._start(callback, **kwargs)
         self._running = True
-
-    def stop(self) -> None:
-        if self._running:
-            try:
-                self._stop()
-            finally:
-                self._running = False
-
-    def close(self) -> None:
-        if not self._closed:
-            self.stop()
-            self._closed = True
 
     def _configure(self, rate: float) -> None:  # pragma: no cover - optional hook
         pass
 
     @abstractmethod
     def _start(self, callback, **kwargs) -> None: ...
-
-    def _stop(self) -> None:  # pragma: no cover - optional hook
-        pass
 
 
 class FakeImu(ImuBackend):

@@ -31,9 +31,9 @@ import threading
 import numpy as np
 from scipy import signal
 
+from hexapod_ros.contract import TRUTH_TOPIC
 from hexapod_ros.core.kinematics import Datum, forward_kinematics
 from hexapod_ros.core.twin import TwinModel, radiation_kernel, simulate_wrench, untared_rest_reading
-from hexapod_ros.hardware.fake_timeline import TRUTH_TOPIC
 
 __all__ = ["TruthFedTwin", "TRUTH_TOPIC"]
 

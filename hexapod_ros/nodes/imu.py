@@ -1,23 +1,8 @@
 """The imu node: a platform-mounted IMU on ``/imu/data`` (contract v2, "Optional topics").
 
-Run it with ``imu`` (console script) or ``python -m hexapod_ros.nodes.imu``. Only the fake backend exists (no
-driver for a real IMU here: one implements :class:`~hexapod_ros.hardware.imu.ImuBackend`).
-
-Parameters (read-only, set at start):
-    ``backend`` (string, 'fake')              'fake': :class:`~hexapod_ros.hardware.imu.FakeImu`, fed by the fake
-                                              controller's ``/fake/actuator_truth``
-    ``setup_file`` (string, required)         the set-up YAML: gravity, motion_datum_in_platform, imu_in_platform
-                                              (a set-up without imu_in_platform is refused)
-    ``hexapod_config`` (string, '')           hexapod YAML ('' = config/hexapod.yaml)
-    ``rate_hz`` (double, 400.0)               output data rate, 1 .. 2000 Hz
-    ``accel_noise_density`` (double)          m/s^2/sqrt(Hz), default the BMI088's 160 ug/sqrt(Hz)
-    ``gyro_noise_density`` (double)           rad/s/sqrt(Hz), default the BMI088's 0.014 deg/s/sqrt(Hz)
-    ``accel_bias`` (double), ``gyro_bias``    standard deviation of the constant bias per axis (BMI088: 20 mg, 1 deg/s)
-    ``rate_error_ppm`` (double, 0.0)          the IMU clock's rate error
-    ``accel_bandwidth_hz``, ``gyro_bandwidth_hz`` (double, 0.0)  the sensor's low-pass, -3 dB, Hz; 0: the BMI088's
-                                              for rate_hz (145 Hz and 47 Hz at 400 Hz: hardware/imu.py)
-    ``seed`` (integer, 0)                     noise and bias
-    ``diagnostics_period_s`` (double, 1.0)
+Run it with ``imu`` (console script) or ``python -m hexapod_ros.nodes.imu``; parameters: :data:`PARAMETERS`. Only
+the fake backend exists (:class:`~hexapod_ros.hardware.imu.FakeImu`, fed by the fake controller's
+``/fake/actuator_truth``; no driver for a real IMU here: one implements :class:`~hexapod_ros.hardware.imu.ImuBackend`).
 
 Interfaces:
     subscription ``/fake/actuator_truth`` (hexapod_msgs/SampleBlock a1..a6, m; servo-sample indexed, stamps on
@@ -40,25 +25,48 @@ import sys
 import threading
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray
 from hexapod_msgs.msg import SampleBlock
 from rclpy.node import Node
 from sensor_msgs.msg import Imu
 
-from hexapod_ros.app.bridge.gate import ACTUATORS
-from hexapod_ros.io.config import ConfigError, check_ranges
-from hexapod_ros.core.geometry import load_hexapod
-from hexapod_ros.hardware.fake_timeline import TRUTH_TOPIC, now_ns
+from hexapod_ros.contract import ACTUATOR_CHANNELS, ACTUATOR_UNITS, IMU_FRAME, IMU_TOPIC, TRUTH_TOPIC
+from hexapod_ros.hardware.backend import OwnsBackend
+from hexapod_ros.hardware.fake_timeline import now_ns
 from hexapod_ros.hardware.imu import BMI088_NOISE, FakeImu, ImuConfigError, ImuError, ImuNoise, ImuSamples
-from hexapod_ros.io.bags import IMU_FRAME, IMU_TOPIC
+from hexapod_ros.io.config import ConfigError, check_ranges
+from hexapod_ros.io.hexapod_file import load_hexapod
 from hexapod_ros.io.setup import check_setup_matches, load_setup
-from hexapod_ros.nodes.common import (ParameterError, SampleBlockError, declare_parameters, diagnostic_status,
-                                      parse_sample_block, run_node, stamp_at, stream_qos)
+from hexapod_ros.nodes.common import (Diagnostics, ParameterError, SampleBlockError, declare_parameters,
+                                      parse_sample_block, qos, run_node, stamp_at)
 
-__all__ = ["ImuNode", "main"]
+__all__ = ["ImuNode", "main", "PARAMETERS"]
+
+PARAMETERS = {
+    "backend": ("fake", "'fake' (FakeImu, fed by /fake/actuator_truth)"),
+    "setup_file": ("", "the set-up YAML (gravity, motion_datum_in_platform, imu_in_platform), required; a set-up "
+                       "without imu_in_platform is refused"),
+    "hexapod_config": ("", "hexapod YAML ('' = config/hexapod.yaml)"),
+    "rate_hz": (400.0, "output data rate, 1 .. 2000 Hz"),
+    "accel_noise_density": (BMI088_NOISE.accel_density, "m/s^2/sqrt(Hz) (BMI088: 160 ug/sqrt(Hz))"),
+    "gyro_noise_density": (BMI088_NOISE.gyro_density, "rad/s/sqrt(Hz) (BMI088: 0.014 deg/s/sqrt(Hz))"),
+    "accel_bias": (BMI088_NOISE.accel_bias, "bias standard deviation per axis, m/s^2 (BMI088: 20 mg)"),
+    "gyro_bias": (BMI088_NOISE.gyro_bias, "bias standard deviation per axis, rad/s (BMI088: 1 deg/s)"),
+    "rate_error_ppm": (0.0, "the IMU clock's rate error, ppm"),
+    "accel_bandwidth_hz": (0.0, "accelerometer low-pass -3 dB, Hz (0: the BMI088's for rate_hz, 145 Hz at 400 Hz)"),
+    "gyro_bandwidth_hz": (0.0, "gyro low-pass -3 dB, Hz (0: the BMI088's for rate_hz, 47 Hz at 400 Hz)"),
+    "seed": (0, "noise and bias seed"),
+    "diagnostics_period_s": (1.0, "period of /diagnostics, s"),
+}
+
+#: (lo excluded, hi, unit[, lo included]) of the numeric parameters
+RANGES = {"rate_hz": (0, 2000.0, "Hz"), "diagnostics_period_s": (0, 3600.0, "s"),
+          "accel_noise_density": (0, 1.0, "m/s^2/sqrt(Hz)", True),
+          "gyro_noise_density": (0, 0.1, "rad/s/sqrt(Hz)", True), "accel_bias": (0, 10.0, "m/s^2", True), "gyro_bias": (0, 1.0, "rad/s", True),
+          "rate_error_ppm": (-1000.0, 1000.0, "ppm", True), "accel_bandwidth_hz": (0, 1000.0, "Hz", True),
+          "gyro_bandwidth_hz": (0, 1000.0, "Hz", True)}
 
 
-class ImuNode(Node):
+class ImuNode(OwnsBackend, Node):
     def __init__(self, **kwargs):
         super().__init__("imu", **kwargs)
         try:
@@ -69,33 +77,12 @@ class ImuNode(Node):
             raise ParameterError(str(exc)) if not isinstance(exc, ParameterError) else exc
 
     def _setup(self):
-        n = BMI088_NOISE
-        p = declare_parameters(self, {
-            "backend": ("fake", "'fake' (fed by /fake/actuator_truth)"),
-            "setup_file": ("", "the set-up YAML (gravity, motion_datum_in_platform, imu_in_platform)"),
-            "hexapod_config": ("", "hexapod YAML ('' = config/hexapod.yaml)"),
-            "rate_hz": (400.0, "output data rate, Hz"),
-            "accel_noise_density": (n.accel_density, "m/s^2/sqrt(Hz) (BMI088: 160 ug/sqrt(Hz))"),
-            "gyro_noise_density": (n.gyro_density, "rad/s/sqrt(Hz) (BMI088: 0.014 deg/s/sqrt(Hz))"),
-            "accel_bias": (n.accel_bias, "bias standard deviation per axis, m/s^2 (BMI088: 20 mg)"),
-            "gyro_bias": (n.gyro_bias, "bias standard deviation per axis, rad/s (BMI088: 1 deg/s)"),
-            "rate_error_ppm": (0.0, "the IMU clock's rate error, ppm"),
-            "accel_bandwidth_hz": (0.0, "accelerometer low-pass -3 dB, Hz (0: the BMI088's for rate_hz)"),
-            "gyro_bandwidth_hz": (0.0, "gyro low-pass -3 dB, Hz (0: the BMI088's for rate_hz)"),
-            "seed": (0, "noise and bias seed"),
-            "diagnostics_period_s": (1.0, "period of /diagnostics"),
-        })
+        p = declare_parameters(self, PARAMETERS)
         if p["backend"] != "fake":
             raise ParameterError(f"parameter 'backend': expected 'fake' (no real IMU driver in this project), got "
                                  f"{p['backend']!r}")
         try:
-            check_ranges("parameter", p, {"rate_hz": (0, 2000.0, "Hz"), "diagnostics_period_s": (0, 3600.0, "s"),
-                                          "accel_noise_density": (0, 1.0, "m/s^2/sqrt(Hz)", True),
-                                          "gyro_noise_density": (0, 0.1, "rad/s/sqrt(Hz)", True),
-                                          "accel_bias": (0, 10.0, "m/s^2", True), "gyro_bias": (0, 1.0, "rad/s", True),
-                                          "rate_error_ppm": (-1000.0, 1000.0, "ppm", True),
-                                          "accel_bandwidth_hz": (0, 1000.0, "Hz", True),
-                                          "gyro_bandwidth_hz": (0, 1000.0, "Hz", True)})
+            check_ranges("parameter", p, RANGES)
         except ConfigError as exc:
             raise ParameterError(str(exc)) from None
         if not p["setup_file"]:
@@ -130,9 +117,9 @@ class ImuNode(Node):
         self._lost_reported = 0
         self._last_truth_mono: float | None = None
         self._last_error = ""
-        self._pub = self.create_publisher(Imu, IMU_TOPIC, stream_qos(5000))
-        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_subscription(SampleBlock, TRUTH_TOPIC, self._on_truth, stream_qos(1000))
+        self._pub = self.create_publisher(Imu, IMU_TOPIC, qos(IMU_TOPIC))
+        self._diagnostics = Diagnostics(self, "imu", "fake_imu")
+        self.create_subscription(SampleBlock, TRUTH_TOPIC, self._on_truth, qos(TRUTH_TOPIC))
         self.create_timer(p["diagnostics_period_s"], self._publish_diagnostics)
         self.offset_ns = self.get_clock().now().nanoseconds - now_ns()  # ROS time - CLOCK_MONOTONIC, once
         self.backend.start(self._on_samples)
@@ -142,7 +129,7 @@ class ImuNode(Node):
 
     def _on_truth(self, msg):
         try:
-            L = parse_sample_block(msg, ACTUATORS, ["m"] * 6)
+            L = parse_sample_block(msg, ACTUATOR_CHANNELS, ACTUATOR_UNITS)
             stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
             if self._last_truth_mono is None and abs(stamp - now_ns()) > 30e9:
                 raise ImuError(f"header.stamp {stamp} ns is {(stamp - now_ns()) * 1e-9:.3g} s from CLOCK_MONOTONIC "
@@ -200,16 +187,7 @@ class ImuNode(Node):
                       "accel_std": sa, "gyro_std": sg, "rate_error_ppm": b.rate_error_ppm,
                       "accel_bandwidth_hz": b.accel_bandwidth, "gyro_bandwidth_hz": b.gyro_bandwidth,
                       "last_error": self._last_error}
-        arr = DiagnosticArray()
-        arr.header.stamp = self.get_clock().now().to_msg()
-        arr.status = [diagnostic_status("imu", "fake_imu", level, message, values)]
-        self._diag_pub.publish(arr)
-
-    def destroy_node(self):
-        backend = getattr(self, "backend", None)
-        if backend is not None:
-            backend.close()
-        return super().destroy_node()
+        self._diagnostics.publish(level, message, values)
 
 
 def main(args=None) -> int:
