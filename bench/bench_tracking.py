@@ -31,7 +31,7 @@ def main(argv=None) -> int:
     cam = Camera.basler_5mp_6mm((-0.12, 0.05, 0.0005, -0.0003, 0.0))
     rays = undistorted_rays(cam)
     rng = np.random.default_rng(11)
-    from hexapod_ros.nodes.camera_tracker import default_rig_geometry
+    from hexapod_ros.io.camera_files import default_rig_geometry
     rig = default_rig_geometry()  # config/handeye_fake.yaml
     T_cam_in_base, T_board_in_platform = rig.T_cam_in_base, rig.T_board_in_platform
     home = pose_to_matrix([0, 0, -1.0092, 0, 0, 0])  # the platform's home in base

@@ -6,7 +6,6 @@ import threading
 import time
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-os.environ.setdefault("ROS_DOMAIN_ID", "71")
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
@@ -21,9 +20,14 @@ from std_srvs.srv import Trigger  # noqa: E402
 from hexapod_ros.io.config import config_dir  # noqa: E402
 from hexapod_ros.core.tracking import Camera, HandEye, matrix_to_pose, rotation_angle_deg  # noqa: E402
 from hexapod_ros.io.setup import load_setup  # noqa: E402
-from hexapod_ros.nodes.camera_tracker import CameraTrackerNode, commanded_platform_in_base, default_rig_geometry  # noqa: E402
+from hexapod_ros.app.camera_session import commanded_platform_in_base  # noqa: E402
+from hexapod_ros.io.camera_files import default_rig_geometry  # noqa: E402
+from hexapod_ros.nodes.camera_tracker import CameraTrackerNode  # noqa: E402
 from hexapod_ros.nodes.common import POSE_CHANNELS, POSE_UNITS, make_sample_block, parse_sample_block, stamp_at, stream_qos  # noqa: E402
 from helpers import wait_for  # noqa: E402
+from dds_domain import domain_id  # noqa: E402
+
+pytestmark = pytest.mark.usefixtures("ros_domain")  # every test here: DDS on this module's own domain
 
 SETUP = config_dir() / "setup_dry_cylinder.yaml"
 
@@ -41,7 +45,7 @@ def files(tmp_path):
 class Rig:
     def __init__(self, tmp_path, handeye: str):
         self.ctx = rclpy.context.Context()
-        rclpy.init(context=self.ctx)
+        rclpy.init(context=self.ctx, domain_id=domain_id())
         self.node = CameraTrackerNode(context=self.ctx, parameter_overrides=[
             Parameter("backend", value="synthetic"), Parameter("setup_file", value=str(SETUP)),
             Parameter("camera_file", value=str(tmp_path / "camera.yaml")), Parameter("handeye_file", value=handeye),
@@ -159,7 +163,7 @@ def test_bad_parameters_are_named(files):
     from hexapod_ros.nodes.common import ParameterError
     tmp_path, _ = files
     ctx = rclpy.context.Context()
-    rclpy.init(context=ctx)
+    rclpy.init(context=ctx, domain_id=domain_id())
     try:
         with pytest.raises(ParameterError, match="'backend'"):
             CameraTrackerNode(context=ctx, parameter_overrides=[Parameter("backend", value="webcam9")])

@@ -23,11 +23,19 @@ import json
 import math
 import sys
 
+from tqdm import tqdm
+
 from hexapod_ros.cli.errors import Parser, check_out_dir, number, run, whole
-from hexapod_ros.io.config import Section, load_yaml
-from hexapod_ros.core.geometry import DOFS, load_hexapod
+from hexapod_ros.contract import DOFS
+from hexapod_ros.core.excitation_check import check_design
 from hexapod_ros.core.multisine import SPECTRA, MultisineError, MultisineSpec, design_multisine, optimise_phases
-from hexapod_ros.io.design import LIMITS
+from hexapod_ros.io.clearance_file import table_for_hexapod
+from hexapod_ros.io.config import Section, load_yaml
+from hexapod_ros.io.design import (LIMITS, trajectory_name, write_crest_factors_csv, write_design,
+                                   write_experiment_trajectories)
+from hexapod_ros.io.hexapod_file import load_hexapod
+from hexapod_ros.io.plots import write_plots
+from hexapod_ros.io.setup import check_setup_matches, load_setup
 
 __all__ = ["SPEC_KEYS", "spec_from_section", "load_spec", "main"]
 
@@ -171,8 +179,6 @@ def _design(args, spec):
     total = spec.realizations * steps * args.starts if (steps and not args.no_optimise) else None
     bar = None
     if not args.quiet and not args.no_optimise:
-        from tqdm import tqdm
-
         bar = tqdm(total=total, file=sys.stderr, desc="optimising phases", unit="step", dynamic_ncols=True)
 
     def progress(r, p, cf):
@@ -188,12 +194,8 @@ def _design(args, spec):
 
 
 def _check(args, hexapod, design, datum, payload, table):
-    from hexapod_ros.core.excitation_check import check_design
-
     bar = None
     if not args.quiet:
-        from tqdm import tqdm
-
         bar = tqdm(total=design.n_experiments, file=sys.stderr, desc="safety check", unit="experiment",
                    dynamic_ncols=True)
 
@@ -218,9 +220,6 @@ def _design_cmd(args) -> int:
         ("seed", args.seed)) if v is not None}
     out = check_out_dir(args.out)
     spec = load_spec(args.spec, overrides)
-    from hexapod_ros.core.clearance import table_for_hexapod
-    from hexapod_ros.io.setup import check_setup_matches, load_setup
-
     hexapod = load_hexapod(args.config)
     datum, payload = (0.0,) * 6, None
     if args.setup:
@@ -253,10 +252,6 @@ def _design_cmd(args) -> int:
               f" (peaks {', '.join(_fmt_peak(d, sc * s.peak[d]) for d in s.dofs)})")
     else:
         print("no amplitude scale passes for every experiment")
-
-    from hexapod_ros.io.design import trajectory_name, write_crest_factors_csv, write_design, \
-        write_experiment_trajectories
-    from hexapod_ros.io.plots import write_plots
 
     out.mkdir(parents=True, exist_ok=True)
     # trajectories of an earlier run must not lie next to a design they do not belong to

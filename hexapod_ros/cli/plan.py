@@ -19,11 +19,12 @@ import sys
 import numpy as np
 
 from hexapod_ros.cli.errors import Parser, check_out_file, number, run, whole
-from hexapod_ros.core.clearance import table_for_hexapod
-from hexapod_ros.core.geometry import DOFS, load_hexapod
+from hexapod_ros.contract import DOFS
 from hexapod_ros.core.limits import check_trajectory
 from hexapod_ros.core.motion import minimum_jerk, plan_sequence
 from hexapod_ros.core.workspace import range_of_motion
+from hexapod_ros.io.clearance_file import table_for_hexapod
+from hexapod_ros.io.hexapod_file import load_hexapod
 from hexapod_ros.io.setup import check_setup_matches, load_setup
 from hexapod_ros.io.trajectory import PoseSequence, TrajectoryFileError, read_trajectory_file, write_csv
 

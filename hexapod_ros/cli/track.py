@@ -21,10 +21,18 @@ import json
 import sys
 from pathlib import Path
 
+import cv2
 import numpy as np
 import yaml
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
 
 from hexapod_ros.cli.errors import Parser, check_in_path, check_out_dir, check_out_file, number, run, whole
+from hexapod_ros.contract import SETPOINT_TOPIC, SETUP_TOPIC, TRACKED_POSE_TOPIC
+from hexapod_ros.core.tracking import (BoardSpec, calibrate_camera, commanded_platform_pose, matrix_to_pose,
+                                       pose_errors, pose_to_matrix)
+from hexapod_ros.io.bags import read_bag
+from hexapod_ros.io.setup import load_setup, parse_setup
 
 __all__ = ["main", "compare_tracking"]
 
@@ -45,8 +53,6 @@ def _sample_times_ns(stream) -> np.ndarray:
 def compare_tracking(rec, setup, topic: str) -> dict:
     """Tracked against commanded platform poses of a :class:`hexapod_ros.io.bags.Recording` (see the module
     docstring); only the tracked samples within the setpoint stream's span are compared."""
-    from hexapod_ros.core.tracking import commanded_platform_pose, matrix_to_pose, pose_errors, pose_to_matrix
-    from hexapod_ros.io.bags import SETPOINT_TOPIC
     if topic not in rec.streams:
         raise ValueError(f"no {topic} in the bag (recorded topics: {sorted(rec.streams)})")
     tr, sp = rec.streams[topic], rec.streams.get(SETPOINT_TOPIC)
@@ -78,8 +84,6 @@ def compare_tracking(rec, setup, topic: str) -> dict:
 
 
 def _plot(path, doc: dict) -> None:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
     fig = Figure(figsize=(12, 8), dpi=100, layout="constrained")
     FigureCanvasAgg(fig)
     axes = fig.subplots(3, 2, sharex=True).T.ravel()
@@ -101,17 +105,15 @@ def _plot(path, doc: dict) -> None:
 
 
 def cmd_report(args) -> int:
-    from hexapod_ros.io.bags import SETPOINT_TOPIC, read_bag
-    from hexapod_ros.io.setup import load_setup, parse_setup
     out = check_out_dir(args.out)
     check_in_path(args.bag, "bag", directory_ok=True)
     rec = read_bag(args.bag, require=(SETPOINT_TOPIC,))
     if args.setup:
         setup = load_setup(args.setup)
     elif rec.setup_text:
-        setup = parse_setup(rec.setup_text, f"{args.bag}: /hexapod/setup")
+        setup = parse_setup(rec.setup_text, f"{args.bag}: {SETUP_TOPIC}")
     else:
-        return _err(f"{args.bag}: no /hexapod/setup; give --setup")
+        return _err(f"{args.bag}: no {SETUP_TOPIC}; give --setup")
     doc = compare_tracking(rec, setup, args.topic)
     out.mkdir(parents=True, exist_ok=True)
     (out / "tracking.json").write_text(json.dumps(doc, indent=1) + "\n")
@@ -124,8 +126,6 @@ def cmd_report(args) -> int:
 
 
 def cmd_calibrate(args) -> int:
-    import cv2
-    from hexapod_ros.core.tracking import BoardSpec, calibrate_camera
     check_out_file(args.out)
     if not Path(args.folder).is_dir():
         return _err(f"{args.folder}: not a folder of board views")
@@ -151,11 +151,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap = Parser(prog="hexapod-track", description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("report", help="tracked against commanded platform poses of a bag")
-    r.add_argument("bag")
-    r.add_argument("--out", required=True)
-    r.add_argument("--setup")
-    r.add_argument("--topic", default="/camera_tracker/platform_pose")
     r.set_defaults(func=cmd_report)
+    r.add_argument("bag", help="the recorded bag (with the tracked poses and the setpoints)")
+    r.add_argument("--out", required=True, help="folder for tracking.json and tracking.png")
+    r.add_argument("--setup", help="set-up YAML (default: the bag's own set-up)")
+    r.add_argument("--topic", default=TRACKED_POSE_TOPIC, help=f"the tracked poses (default {TRACKED_POSE_TOPIC})")
     c = sub.add_parser("calibrate-camera", help="intrinsics and distortion from board views")
     c.add_argument("folder")
     c.add_argument("--out", required=True)

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 # the paper's pose <-> 4 x 4 transform (eq. 5), as the kinematics has them
 from hexapod_ros.core.kinematics import matrix_to_pose
@@ -30,7 +31,7 @@ from hexapod_ros.core.kinematics import pose_matrix as pose_to_matrix
 
 __all__ = ["BoardSpec", "Camera", "BoardPose", "TrackingError", "detect_board", "image_quality",
            "calibrate_camera", "eye_to_hand", "platform_pose", "pose_to_matrix", "matrix_to_pose", "invert",
-           "rotation_angle_deg", "HandEye", "commanded_platform_pose", "pose_errors"]
+           "rotation_angle_deg", "HandEye", "commanded_platform_pose", "pose_errors", "quaternion_xyzw"]
 
 
 class TrackingError(ValueError):
@@ -226,6 +227,11 @@ def invert(T: np.ndarray) -> np.ndarray:
 
 def rotation_angle_deg(R: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip((np.trace(R[:3, :3]) - 1) / 2, -1.0, 1.0))))
+
+
+def quaternion_xyzw(R: np.ndarray) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of a rotation matrix (as geometry_msgs/Quaternion orders them)."""
+    return tuple(float(v) for v in Rotation.from_matrix(R).as_quat())
 
 
 @dataclass

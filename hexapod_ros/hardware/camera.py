@@ -6,6 +6,8 @@
 - :class:`SyntheticCamera`: the fake. It renders the ChArUco board at the platform's pose through a pinhole model
   with distortion (``T_P/B`` from a pose source, the camera at ``T_Cam/B``, the board at ``T_Ch/P``), then adds
   blur and noise. Every pixel looks up the board's texture where its (distorted) ray meets the board's plane.
+
+:func:`open_camera` opens one by its name (the tracker node's ``backend`` parameter).
 """
 from __future__ import annotations
 
@@ -18,7 +20,10 @@ import numpy as np
 from hexapod_ros.core.tracking import BoardSpec, Camera, invert
 
 __all__ = ["CameraBackend", "CameraError", "OpenCVCamera", "FolderCamera", "PylonCamera", "SyntheticCamera",
-           "render_board"]
+           "render_board", "open_camera", "BACKENDS"]
+
+#: the backends :func:`open_camera` knows
+BACKENDS = ("opencv", "folder", "pylon", "synthetic")
 
 
 class CameraError(RuntimeError):
@@ -74,7 +79,7 @@ class FolderCamera(CameraBackend):
 class PylonCamera(CameraBackend):  # pragma: no cover - needs a Basler camera
     def __init__(self, serial: str = ""):
         try:
-            from pypylon import pylon
+            from pypylon import pylon  # optional: only a Basler camera needs it (pip install pypylon)
         except ImportError as exc:
             raise CameraError("pypylon is not installed (pip install pypylon) for a Basler camera") from exc
         factory = pylon.TlFactory.GetInstance()
@@ -185,3 +190,20 @@ class SyntheticCamera(CameraBackend):
         img = render_board(self.spec, self.camera, self.board_in_cam(T_pb), noise=self.noise, blur_px=self.blur_px,
                            rng=self.rng, texture=self.texture, rays=self.rays)
         return stamp, img
+
+
+def open_camera(backend: str, source: str = "", *, spec: BoardSpec | None = None, camera: Camera | None = None,
+                T_cam_in_base=None, T_board_in_platform=None, pose_source=None, noise: float = 2.0) -> CameraBackend:
+    """A camera of :data:`BACKENDS`: ``opencv`` (``source``: a device index or a video), ``folder`` (``source``: a
+    folder of images), ``pylon`` (``source``: a serial), ``synthetic`` (the board ``spec`` seen through ``camera``
+    from ``T_cam_in_base``, on the platform at ``pose_source()`` through ``T_board_in_platform``). Raises
+    :class:`CameraError` for a camera that cannot be opened, ValueError for an unknown backend."""
+    if backend == "opencv":
+        return OpenCVCamera(int(source) if source.isdigit() else source or 0)
+    if backend == "folder":
+        return FolderCamera(source)
+    if backend == "pylon":
+        return PylonCamera(source)
+    if backend == "synthetic":
+        return SyntheticCamera(spec, camera, T_cam_in_base, T_board_in_platform, pose_source, noise=noise)
+    raise ValueError(f"expected {', '.join(BACKENDS[:-1])} or {BACKENDS[-1]}, got {backend!r}")

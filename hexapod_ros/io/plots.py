@@ -22,9 +22,9 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.ticker import LogLocator
 
+from hexapod_ros.contract import DOFS
 from hexapod_ros.core.multisine import (SEGMENT_EXCITATION, SEGMENT_RAMP_IN, SEGMENT_RAMP_OUT, Design,
                                         experiment_signal)
-from hexapod_ros.core.geometry import DOFS
 
 __all__ = ["plot_time_series", "plot_spectra", "plot_crest_factor_table", "write_plots"]
 

@@ -32,8 +32,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from hexapod_ros.contract import DOFS
 from hexapod_ros.io.config import read_text
-from hexapod_ros.core.geometry import DOFS
 
 __all__ = ["Trajectory", "PoseSequence", "TrajectoryFileError", "read_trajectory_file", "write_csv", "BOUNDS"]
 

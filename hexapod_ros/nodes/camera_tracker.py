@@ -3,23 +3,14 @@
     ros2 run hexapod_ros camera_tracker --ros-args -p backend:=pylon -p camera_file:=cam.yaml -p handeye_file:=he.yaml
     ros2 run hexapod_ros camera_tracker --ros-args -p backend:=synthetic -p setup_file:=config/setup_dry_cylinder.yaml
 
-Every frame goes through :func:`hexapod_ros.core.tracking.detect_board`; a frame without a trustworthy pose (no
-board, too few or collinear corners, blurred, saturated, a large reprojection error) publishes nothing but is counted
-in ``/diagnostics`` with its reason. With a hand-eye calibration (``handeye_file``) the platform pose in ``base``
-follows by eq. 9 and is published on ``~/pose`` (geometry_msgs/PoseStamped, frame ``base``) and, as a SampleBlock of
-``x y z roll pitch yaw`` (the platform in base, R = Rz Ry Rx), on ``~/platform_pose`` (one sample per frame with
-a pose, stamped at the frame; ``first_index`` counts the poses published); the difference from the
-commanded platform pose (from ``/hexapod/setpoint`` and the set-up) on ``~/pose_error`` (SampleBlock ``dx dy dz
-droll dpitch dyaw``), with the running RMSE in translation (mm) and rotation (deg) over the last 300 frames in ``/diagnostics``. Without
-one, the board pose in the camera is published on ``~/board_pose`` and the calibration services collect samples:
-``~/take_sample`` pairs the latest commanded platform pose with the latest board pose, ``~/compute`` solves the
-eye-to-hand calibration (refusing too few or degenerate samples with the reason), ``~/save`` writes it to
-``handeye_file`` (std_srvs/Trigger each, as easy_handeye2 does).
-
-Backends (parameter ``backend``): ``opencv`` (``source``: device index or video path), ``folder`` (``source``: a
-folder of images), ``pylon`` (a Basler camera, ``source``: serial; needs ``pypylon``), ``synthetic`` (the fake: the
-board rendered at the platform pose commanded ``synthetic_delay_s`` earlier, through the Basler 5 MP model or
-``camera_file``, with the camera and board placed by ``synthetic_handeye_file`` or a default geometry).
+A thin shell around :class:`hexapod_ros.app.camera_session.CameraSession` (frames to poses, the error against the
+command, the eye-to-hand calibration) and a camera of :func:`hexapod_ros.hardware.camera.open_camera`. A frame
+without a trustworthy pose publishes nothing but is counted in ``/diagnostics`` with its reason. With a hand-eye
+calibration (``handeye_file``) the platform pose in ``base`` goes out on ``~/pose`` (PoseStamped) and
+``~/platform_pose`` (a SampleBlock of ``x y z roll pitch yaw``, one sample per frame with a pose, stamped at the
+frame), its difference from the commanded platform pose (``/hexapod/setpoint`` and the set-up) on ``~/pose_error``
+(``dx dy dz droll dpitch dyaw``). Without one, the board pose in the camera goes out on ``~/board_pose`` and the
+std_srvs/Trigger services ``~/take_sample``, ``~/compute``, ``~/save`` (to ``handeye_file``) calibrate.
 """
 from __future__ import annotations
 
@@ -27,27 +18,26 @@ import math
 import sys
 import threading
 import time
-from collections import deque
+from functools import partial
 from pathlib import Path
 
-import numpy as np
-import yaml
-from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 from hexapod_msgs.msg import SampleBlock
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 
-from hexapod_ros.core.tracking import (BoardSpec, Camera, HandEye, TrackingError, commanded_platform_pose,
-                                       detect_board, eye_to_hand, invert, matrix_to_pose, platform_pose,
-                                       pose_errors)
-from hexapod_ros.nodes.common import (POSE_CHANNELS, POSE_UNITS, ParameterError, SampleBlockError, declare_parameters,
-                                      diagnostic_status, make_sample_block, parse_sample_block, run_node, stamp_at,
-                                      stream_qos)
+from hexapod_ros.app.camera_session import ERROR_CHANNELS, CameraSession
+from hexapod_ros.contract import SETPOINT_CHANNELS, SETPOINT_FRAME, SETPOINT_TOPIC, SETPOINT_UNITS
+from hexapod_ros.core.tracking import BoardSpec, Camera, matrix_to_pose, quaternion_xyzw
+from hexapod_ros.hardware.camera import BACKENDS, CameraError, open_camera
+from hexapod_ros.io.camera_files import default_rig_geometry, load_camera_file, load_handeye_file
+from hexapod_ros.io.config import ConfigError
+from hexapod_ros.io.setup import load_setup
+from hexapod_ros.nodes.common import (Diagnostics, ParameterError, SampleBlockError, declare_parameters,
+                                      make_sample_block, parse_sample_block, qos, run_node, stamp_at, stream_qos)
 
-__all__ = ["CameraTrackerNode", "main", "commanded_platform_in_base", "default_rig_geometry", "load_camera_file",
-           "load_handeye_file"]
+__all__ = ["CameraTrackerNode", "main"]
 
 PARAMETERS = {
     "backend": ("synthetic", "opencv | folder | pylon | synthetic"),
@@ -68,30 +58,17 @@ PARAMETERS = {
 }
 
 
-def default_rig_geometry() -> HandEye:
-    """The fake rig's camera and board placement, ``config/handeye_fake.yaml`` [chosen]."""
-    from hexapod_ros.io.config import config_dir
-    return load_handeye_file(config_dir() / "handeye_fake.yaml")
+def _answer(call, request, response):
+    """A Trigger service's answer: ``call()`` gives (success, message)."""
+    response.success, response.message = call()
+    return response
 
 
-def load_camera_file(path) -> Camera:
+def _handeye(path):
     try:
-        d = yaml.safe_load(Path(path).read_text())
-        return Camera(np.asarray(d["K"], dtype=float), np.asarray(d["dist"], dtype=float), tuple(d["size"]))
-    except (OSError, yaml.YAMLError, KeyError, TypeError, ValueError) as exc:
-        raise ParameterError(f"parameter 'camera_file' {path}: {exc}") from None
-
-
-def load_handeye_file(path) -> HandEye:
-    try:
-        return HandEye.from_dict(yaml.safe_load(Path(path).read_text()))
-    except (OSError, yaml.YAMLError, TypeError, ValueError) as exc:
-        raise ParameterError(f"parameter 'handeye_file' {path}: {exc}") from None
-
-
-def commanded_platform_in_base(setup, datum_pose) -> np.ndarray:
-    """:func:`hexapod_ros.core.tracking.commanded_platform_pose` with the set-up's home and datum."""
-    return commanded_platform_pose(setup.platform_home_in_base, setup.motion_datum_in_platform, datum_pose)
+        return load_handeye_file(path) if path else default_rig_geometry()
+    except ConfigError as exc:
+        raise ParameterError(f"parameter 'handeye_file' {exc}") from None
 
 
 class CameraTrackerNode(Node):
@@ -99,105 +76,76 @@ class CameraTrackerNode(Node):
         super().__init__("camera_tracker", **kwargs)
         p = self.p = declare_parameters(self, PARAMETERS)
         try:
-            self.spec = BoardSpec(p["squares_x"], p["squares_y"], p["square_m"], p["marker_m"], p["dictionary"])
+            spec = BoardSpec(p["squares_x"], p["squares_y"], p["square_m"], p["marker_m"], p["dictionary"])
         except ValueError as exc:
             raise ParameterError(f"board parameters: {exc}") from None
         if p["rate_hz"] <= 0 or not math.isfinite(p["rate_hz"]):
             raise ParameterError(f"parameter 'rate_hz': expected > 0, got {p['rate_hz']}")
-        self.camera = load_camera_file(p["camera_file"]) if p["camera_file"] else None
-        self.setup = None
+        try:
+            camera = load_camera_file(p["camera_file"]) if p["camera_file"] else None
+        except ConfigError as exc:
+            raise ParameterError(f"parameter 'camera_file' {exc}") from None
+        setup = None
         if p["setup_file"]:
-            from hexapod_ros.io.setup import load_setup
             try:
-                self.setup = load_setup(p["setup_file"])
+                setup = load_setup(p["setup_file"])
             except (OSError, ValueError) as exc:
                 raise ParameterError(f"parameter 'setup_file': {exc}") from None
-        self.handeye = load_handeye_file(p["handeye_file"]) if p["handeye_file"] and Path(
-            p["handeye_file"]).exists() else None
-        self._lock = threading.Lock()
-        self._commanded: deque = deque(maxlen=20000)  # (due_ns, datum pose (6,))
-        self._samples: list = []
-        self._last_board = None
-        self._result: HandEye | None = None
-        self._index = {"board": 0, "platform": 0, "error": 0}  # first_index of each stream (poses published)
-        self._stats = {"frames": 0, "poses": 0, "rejected": 0, "last_reason": ""}
-        self._err_window: deque = deque(maxlen=300)  # (translation^2 mm^2, rotation^2 deg^2) of the last frames
-        if p["backend"] not in ("opencv", "folder", "pylon", "synthetic"):
+        handeye = _handeye(p["handeye_file"]) if p["handeye_file"] and Path(p["handeye_file"]).exists() else None
+        if p["backend"] not in BACKENDS:
             raise ParameterError(f"parameter 'backend': expected opencv, folder, pylon or synthetic, got "
                                  f"{p['backend']!r}")
-        if self.camera is None and p["backend"] != "synthetic":
+        if camera is None and p["backend"] != "synthetic":
             raise ParameterError("parameter 'camera_file': the camera's intrinsics are needed (hexapod-track "
                                  "calibrate-camera writes them)")
-        self.backend = self._open_backend()
+        if p["backend"] == "synthetic":
+            if setup is None:
+                raise ParameterError("parameter 'setup_file': the synthetic camera follows the commanded pose")
+            camera = camera or Camera.basler_5mp_6mm((-0.12, 0.05, 0.0005, -0.0003, 0.0))
+        self.session = CameraSession(spec, camera, handeye=handeye, setup=setup, min_corners=p["min_corners"],
+                                     max_reprojection_px=p["max_reprojection_px"])
+        self._stats = self.session.stats
+        truth = _handeye(p["synthetic_handeye_file"]) if p["backend"] == "synthetic" else None
+        try:
+            self.backend = open_camera(p["backend"], p["source"], spec=spec, camera=camera,
+                                       T_cam_in_base=truth and truth.T_cam_in_base,
+                                       T_board_in_platform=truth and truth.T_board_in_platform,
+                                       pose_source=self._synthetic_pose, noise=p["synthetic_noise"])
+        except CameraError as exc:
+            raise ParameterError(f"parameter 'backend' {p['backend']}: {exc}") from None
         self._pose_pub = self.create_publisher(PoseStamped, "~/pose", 10)
         self._pp_pub = self.create_publisher(SampleBlock, "~/platform_pose", stream_qos(100))
         self._err_pub = self.create_publisher(SampleBlock, "~/pose_error", stream_qos(100))
         self._board_pub = self.create_publisher(SampleBlock, "~/board_pose", stream_qos(100))
-        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_subscription(SampleBlock, "/hexapod/setpoint", self._on_setpoint, stream_qos(1000))
+        self._diagnostics = Diagnostics(self, "camera_tracker", p["backend"])
+        self.create_subscription(SampleBlock, SETPOINT_TOPIC, self._on_setpoint, qos(SETPOINT_TOPIC))
         other = MutuallyExclusiveCallbackGroup()
-        self.create_timer(p["diagnostics_period_s"], self._diagnostics, callback_group=other)
-        for name, cb in (("~/take_sample", self._on_take), ("~/compute", self._on_compute), ("~/save", self._on_save)):
-            self.create_service(Trigger, name, cb, callback_group=other)
+        self.create_timer(p["diagnostics_period_s"], self._publish_diagnostics, callback_group=other)
+        for name, call in (("~/take_sample", self.session.take_sample), ("~/compute", self.session.compute),
+                           ("~/save", lambda: self.session.save(self.p["handeye_file"]))):
+            self.create_service(Trigger, name, partial(_answer, call), callback_group=other)
         # frames on a thread of their own, paced at rate_hz: a frame takes tens of milliseconds (more for the
         # synthetic camera's rendering), which would hold an executor thread and its timers
         self._stopping = threading.Event()
         self._capture = threading.Thread(target=self._capture_loop, daemon=True, name="camera-capture")
         self._capture.start()
-        self.get_logger().info(f"ready: {p['backend']} camera {self.camera.size[0]} x {self.camera.size[1]}, board "
-                               f"{self.spec.squares_x} x {self.spec.squares_y} {self.spec.dictionary}, hand-eye "
-                               f"{'loaded' if self.handeye else 'none (calibration mode)'}")
+        self.get_logger().info(f"ready: {p['backend']} camera {camera.size[0]} x {camera.size[1]}, board "
+                               f"{spec.squares_x} x {spec.squares_y} {spec.dictionary}, hand-eye "
+                               f"{'loaded' if handeye else 'none (calibration mode)'}")
 
-    def _open_backend(self):
-        from hexapod_ros.hardware import camera as hw
-        b, src = self.p["backend"], self.p["source"]
-        try:
-            if b == "opencv":
-                return hw.OpenCVCamera(int(src) if src.isdigit() else src or 0)
-            if b == "folder":
-                return hw.FolderCamera(src)
-            if b == "pylon":
-                return hw.PylonCamera(src)
-            if b == "synthetic":
-                if self.setup is None:
-                    raise ParameterError("parameter 'setup_file': the synthetic camera follows the commanded pose")
-                if self.camera is None:
-                    self.camera = Camera.basler_5mp_6mm((-0.12, 0.05, 0.0005, -0.0003, 0.0))
-                truth = (load_handeye_file(self.p["synthetic_handeye_file"]) if self.p["synthetic_handeye_file"]
-                         else default_rig_geometry())
-                return hw.SyntheticCamera(self.spec, self.camera, truth.T_cam_in_base, truth.T_board_in_platform,
-                                          self._synthetic_pose, noise=self.p["synthetic_noise"])
-        except hw.CameraError as exc:
-            raise ParameterError(f"parameter 'backend' {b}: {exc}") from None
-        raise ParameterError(f"parameter 'backend': expected opencv, folder, pylon or synthetic, got {b!r}")
-
-    # ------------------------------------------------------------------------------------------- commands
     def _on_setpoint(self, msg: SampleBlock):
         try:
-            x = parse_sample_block(msg, POSE_CHANNELS, POSE_UNITS)
+            x = parse_sample_block(msg, SETPOINT_CHANNELS, SETPOINT_UNITS)
         except SampleBlockError as exc:
             self.get_logger().warn(f"setpoint block ignored: {exc}")
             return
-        t0 = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        with self._lock:
-            for i, row in enumerate(x):
-                self._commanded.append((t0 + int(round(i * 1e9 / msg.sample_rate)), row.copy()))
-
-    def _commanded_at(self, t_ns: int):
-        """The datum pose commanded at ``t_ns`` (the last sample due by then), or home before any command."""
-        with self._lock:
-            best = None
-            for due, x in reversed(self._commanded):
-                if due <= t_ns:
-                    best = x
-                    break
-        return np.zeros(6) if best is None else best
+        self.session.commanded.add(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec,
+                                   msg.sample_rate, x)
 
     def _synthetic_pose(self):
-        now = self.get_clock().now().nanoseconds - int(self.p["synthetic_delay_s"] * 1e9)
-        return commanded_platform_in_base(self.setup, self._commanded_at(now))
+        return self.session.commanded_platform(self.get_clock().now().nanoseconds
+                                               - int(self.p["synthetic_delay_s"] * 1e9))
 
-    # ---------------------------------------------------------------------------------------------- frames
     def _capture_loop(self):
         period = 1.0 / self.p["rate_hz"]
         nxt = time.monotonic()
@@ -207,7 +155,7 @@ class CameraTrackerNode(Node):
             except Exception as exc:  # noqa: BLE001 - reported; the loop goes on (a shutdown ends it)
                 if self._stopping.is_set() or not self.context.ok():
                     return
-                self._reject(f"frame failed: {type(exc).__name__}: {exc}")
+                self.session.reject(f"frame failed: {type(exc).__name__}: {exc}")
             nxt = max(nxt + period, time.monotonic())
             self._stopping.wait(max(0.0, nxt - time.monotonic()))
 
@@ -215,100 +163,32 @@ class CameraTrackerNode(Node):
         try:
             stamp_ns, img = self.backend.grab()
         except Exception as exc:  # noqa: BLE001 - a camera fault is reported, not raised into the executor
-            self._reject(f"camera: {exc}")
+            self.session.reject(f"camera: {exc}")
             return
         # the backend's stamp: when the frame was exposed (the synthetic camera: when its pose was sampled), on the
         # system clock that the node's clock also reads
-        bp = detect_board(img, self.spec, self.camera, min_corners=self.p["min_corners"],
-                          max_reprojection_px=self.p["max_reprojection_px"])
-        self._stats["frames"] += 1
-        if not bp.ok:
-            self._reject(bp.reason)
+        f = self.session.process(stamp_ns, img)
+        if f is None:
             return
-        stamp = stamp_at(stamp_ns)
-        self._last_board = (stamp_ns, bp.T)
-        self._board_pub.publish(make_sample_block(stamp, "camera", self.p["rate_hz"], POSE_CHANNELS, POSE_UNITS,
-                                                  self._next("board"), matrix_to_pose(bp.T)[None]))
-        if self.handeye is None:
+        stamp, rate = stamp_at(stamp_ns), self.p["rate_hz"]
+        self._board_pub.publish(make_sample_block(stamp, "camera", rate, SETPOINT_CHANNELS, SETPOINT_UNITS,
+                                                  f.board_index, matrix_to_pose(f.T_board)[None]))
+        if f.T_platform is None:
             return
-        T = platform_pose(self.handeye.T_cam_in_base, bp.T, self.handeye.T_board_in_platform)
-        pose = matrix_to_pose(T)
         msg = PoseStamped()
-        msg.header.stamp, msg.header.frame_id = stamp, "base"
-        msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) for v in T[:3, 3])
-        q = _quaternion(T[:3, :3])
-        msg.pose.orientation.x, msg.pose.orientation.y, msg.pose.orientation.z, msg.pose.orientation.w = q
+        msg.header.stamp, msg.header.frame_id = stamp, SETPOINT_FRAME
+        msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) for v in f.T_platform[:3, 3])
+        o = msg.pose.orientation
+        o.x, o.y, o.z, o.w = quaternion_xyzw(f.T_platform[:3, :3])
         self._pose_pub.publish(msg)
-        self._pp_pub.publish(make_sample_block(stamp, "base", self.p["rate_hz"], POSE_CHANNELS, POSE_UNITS,
-                                               self._next("platform"), pose[None]))
-        self._stats["poses"] += 1
-        if self.setup is not None:
-            C = commanded_platform_in_base(self.setup, self._commanded_at(stamp_ns))
-            dt, dr = pose_errors(T, C)
-            err = matrix_to_pose(invert(C) @ T)
-            err[:3] = dt
-            self._err_pub.publish(make_sample_block(stamp, "base", self.p["rate_hz"],
-                                                    ("dx", "dy", "dz", "droll", "dpitch", "dyaw"), POSE_UNITS,
-                                                    self._next("error"), err[None]))
-            self._err_window.append((float(dt @ dt) * 1e6, dr * dr))
+        self._pp_pub.publish(make_sample_block(stamp, SETPOINT_FRAME, rate, SETPOINT_CHANNELS, SETPOINT_UNITS,
+                                               f.platform_index, matrix_to_pose(f.T_platform)[None]))
+        if f.error is not None:
+            self._err_pub.publish(make_sample_block(stamp, SETPOINT_FRAME, rate, ERROR_CHANNELS, SETPOINT_UNITS,
+                                                    f.error_index, f.error[None]))
 
-    def _next(self, stream: str) -> int:
-        i = self._index[stream]
-        self._index[stream] = i + 1
-        return i
-
-    def _reject(self, reason: str):
-        self._stats["rejected"] += 1
-        self._stats["last_reason"] = reason
-
-    # -------------------------------------------------------------------------------------- calibration
-    def _on_take(self, request, response):
-        if self._last_board is None or self.setup is None:
-            response.success, response.message = False, ("no board pose yet" if self._last_board is None
-                                                         else "no setup_file: the commanded pose is unknown")
-            return response
-        t_ns, T_board = self._last_board
-        self._samples.append((commanded_platform_in_base(self.setup, self._commanded_at(t_ns)), T_board))
-        response.success, response.message = True, f"sample {len(self._samples)} taken"
-        return response
-
-    def _on_compute(self, request, response):
-        try:
-            self._result = eye_to_hand([a for a, _ in self._samples], [b for _, b in self._samples])
-        except TrackingError as exc:
-            response.success, response.message = False, str(exc)
-            return response
-        r = self._result
-        response.success = True
-        response.message = (f"{r.samples} samples: camera in base {np.round(matrix_to_pose(r.T_cam_in_base), 5).tolist()}, "
-                            f"residual {r.rms_translation_mm:.3f} mm / {r.rms_rotation_deg:.4f} deg")
-        return response
-
-    def _on_save(self, request, response):
-        if self._result is None or not self.p["handeye_file"]:
-            response.success, response.message = False, ("nothing computed yet (~/compute)" if self._result is None
-                                                         else "no handeye_file parameter to save to")
-            return response
-        Path(self.p["handeye_file"]).write_text(yaml.safe_dump(self._result.to_dict(), sort_keys=False))
-        self.handeye = self._result
-        response.success, response.message = True, f"saved {self.p['handeye_file']}; tracking in base from now on"
-        return response
-
-    def _diagnostics(self):
-        s = self._stats
-        level = "OK" if s["poses"] or self.handeye is None else "WARN"
-        if s["frames"] and s["rejected"] == s["frames"]:
-            level = "WARN"
-        win = np.array(list(self._err_window)) if self._err_window else np.zeros((1, 2))
-        arr = DiagnosticArray()
-        arr.header.stamp = self.get_clock().now().to_msg()
-        arr.status = [diagnostic_status(
-            "camera_tracker", self.p["backend"], level, s["last_reason"] or "tracking",
-            {"frames": s["frames"], "poses": s["poses"], "rejected": s["rejected"], "last_reason": s["last_reason"],
-             "rmse_translation_mm": float(np.sqrt(win[:, 0].mean())), "rmse_rotation_deg": float(np.sqrt(win[:, 1].mean())),
-             "rmse_frames": len(self._err_window),
-             "samples": len(self._samples), "handeye": self.handeye is not None})]
-        self._diag_pub.publish(arr)
+    def _publish_diagnostics(self):
+        self._diagnostics.publish(*self.session.diagnostics())
 
     def destroy_node(self):
         if hasattr(self, "_stopping"):
@@ -317,12 +197,6 @@ class CameraTrackerNode(Node):
         if hasattr(self, "backend"):
             self.backend.close()
         return super().destroy_node()
-
-
-def _quaternion(R: np.ndarray):
-    """(x, y, z, w) of a rotation matrix."""
-    from scipy.spatial.transform import Rotation
-    return tuple(float(v) for v in Rotation.from_matrix(R).as_quat())
 
 
 def main(args=None) -> int:
