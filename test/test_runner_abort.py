@@ -1,6 +1,6 @@
 """A runner that aborts (Part G item 6): an ERROR from the DAQ mid-experiment, a saturated load cell, Ctrl-C on
-hexapod-run; the free-space check before a campaign. Real nodes on real DDS (domains 87-88), the fake DMC-4080 over
-TCP, real MCAP bags."""
+hexapod-run; the free-space check before a campaign. Real nodes on real DDS (the module's own domains), the fake
+DMC-4080 over TCP, real MCAP bags."""
 import contextlib
 import gc
 import os
@@ -12,12 +12,10 @@ import time
 from contextlib import contextmanager
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-os.environ["ROS_DOMAIN_ID"] = "87"
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import rclpy  # noqa: E402
-from rclpy.executors import MultiThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
 from hexapod_ros.io.config import config_dir  # noqa: E402
@@ -26,6 +24,8 @@ from hexapod_ros.io.bags import ABORT, END, SATURATION_TOPIC, START, TRIGGER, re
 from hexapod_ros.io.disk_space import (DiskSpaceError, check_free_space, expected_bag_bytes,  # noqa: E402
                                        expected_streams)
 from helpers import surge_design, wait_for  # noqa: E402
+from spin import spin  # noqa: E402
+from dds_domain import domain_id  # noqa: E402
 
 SETUP = str(config_dir() / "setup_dry_cylinder.yaml")
 
@@ -51,9 +51,9 @@ def graph(bag, **runner_kw):
     from hexapod_ros.nodes.loadcell import LoadcellNode
     from hexapod_ros.nodes.planner import PlannerNode
     from hexapod_ros.nodes.recorder import RecorderNode
-    from hexapod_ros.nodes.campaign_runner import CampaignRunner
+    from hexapod_ros.nodes.campaign_graph import CampaignRunner
     ctx = rclpy.context.Context()
-    rclpy.init(context=ctx)
+    rclpy.init(context=ctx, domain_id=domain_id())
     nodes = []
     ex = th = None
     try:
@@ -70,11 +70,7 @@ def graph(bag, **runner_kw):
              "recorder": RecorderNode(context=ctx, parameter_overrides=P(bag=str(bag), topics=[SATURATION_TOPIC])),
              "runner": CampaignRunner(context=ctx, **runner_kw)}
         nodes += list(g.values())
-        ex = MultiThreadedExecutor(num_threads=6, context=ctx)
-        for n in nodes:
-            ex.add_node(n)
-        th = threading.Thread(target=ex.spin, daemon=True)
-        th.start()
+        ex, th = spin(nodes, ctx)
         time.sleep(1.0)
         g["runner"].publish_setup(open(SETUP).read())
         g["runner"].prepare_bridge(fake=True, progress=lambda m: None)
@@ -101,6 +97,7 @@ def _triggered(runner):
     return any(s.get("event") == "triggered" for s in runner._status)
 
 
+@pytest.mark.usefixtures("ros_domain")
 def test_a_daq_error_mid_experiment_aborts_it(design, tmp_path):
     """The fake NI 9239's acquisition fails mid-excitation (DAQmx stops the task and reports it, as on a buffer
     overflow): the DAQ reports ERROR, the runner stops the bridge, writes ABORT naming the DAQ, the bag holds it."""
@@ -128,11 +125,13 @@ def test_a_daq_error_mid_experiment_aborts_it(design, tmp_path):
     assert [e[2] for e in rec.events] == [START, TRIGGER, ABORT]
 
 
+@pytest.mark.usefixtures("ros_domain")
 def test_a_saturated_load_cell_aborts_or_is_recorded_and_left_out(design, tmp_path):
     """Gauge g2 driven past the NI 9239's range for 0.3 s in period 0. By default the runner aborts on the first
     saturated sample; with abort_on_saturation False the experiment runs to its END, the flags are in the bag
     (/loadcell/saturation) and the identification leaves period 0 out, saying so."""
-    from hexapod_ros.app.identification import identification_json, identify_bag
+    from hexapod_ros.app.identification import identification_json
+    from hexapod_ros.app.sysid_job import identify_bag
     _, path, dj = design
     bag = tmp_path / "saturated.bag"
     with graph(bag, abort_on_saturation=False) as g:
@@ -161,13 +160,14 @@ def test_a_saturated_load_cell_aborts_or_is_recorded_and_left_out(design, tmp_pa
     np.testing.assert_allclose(ident.total_mass[:, 0, 0], 16.67, rtol=0.1)
 
 
+@pytest.mark.usefixtures("ros_domain")
 def test_the_runner_aborts_on_the_first_saturated_sample():
     """The default runner: a /loadcell/saturation block with a flagged sample after START trips the abort, naming
     the load cell; one before START (or outside an experiment) does not."""
     from hexapod_msgs.msg import SampleBlock
-    from hexapod_ros.nodes.campaign_runner import CampaignRunner
+    from hexapod_ros.nodes.campaign_graph import CampaignRunner
     ctx = rclpy.context.Context()
-    rclpy.init(context=ctx)
+    rclpy.init(context=ctx, domain_id=domain_id())
     try:
         r = CampaignRunner(context=ctx)
         msg = SampleBlock(sample_rate=2000.0, channels=["saturated"], units=["1"], first_index=400,
@@ -187,12 +187,12 @@ def test_the_runner_aborts_on_the_first_saturated_sample():
         rclpy.try_shutdown(context=ctx)
 
 
-def test_sigint_on_hexapod_run_aborts_stops_the_bridge_and_closes_the_bag(design, tmp_path):
+def test_sigint_on_hexapod_run_aborts_stops_the_bridge_and_closes_the_bag(design, tmp_path, ros_domain):
     """Ctrl-C (SIGINT) to a `hexapod-run --fake` mid-experiment: the bridge is stopped, ABORT is written, the bag
     is closed and readable, the exit status is 130."""
     design_json, _, _ = design
     bag = tmp_path / "sigint.bag"
-    env = dict(os.environ, ROS_DOMAIN_ID="88", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
+    env = ros_domain.env(1, PYTHONUNBUFFERED=1)  # a domain of its own: not the in-process graphs' one
     proc = subprocess.Popen([sys.executable, "-m", "hexapod_ros.cli.run", str(design_json), "--bag", str(bag),
                              "--fake", "--fake-in-process"], env=env, stderr=subprocess.PIPE, text=True)
     lines = []
@@ -245,14 +245,14 @@ def test_a_bag_that_would_not_fit_is_refused_before_anything_starts(design, tmp_
         subprocess.run(["umount", str(mnt)])
 
 
-def test_a_node_that_dies_at_start_is_named_at_once(design, tmp_path):
+def test_a_node_that_dies_at_start_is_named_at_once(design, tmp_path, ros_domain):
     """A fake-hardware node that exits at start (here the planner and the bridge, refusing a set-up whose platform
     home is not the hexapod's) ends `hexapod-run` within seconds, naming the process and its log, instead of
     waiting 180 s for the services."""
     design_json, _, _ = design
     bad = tmp_path / "setup_bad_home.yaml"
     bad.write_text(open(SETUP).read().replace("[0.0, 0.0, -1.0092,", "[0.0, 0.0, -0.9,"))
-    env = dict(os.environ, ROS_DOMAIN_ID="88", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
+    env = ros_domain.env(1, PYTHONUNBUFFERED=1)  # a domain of its own: not the in-process graphs' one
     t0 = time.monotonic()
     proc = subprocess.run([sys.executable, "-m", "hexapod_ros.cli.run", str(design_json), "--bag",
                            str(tmp_path / "dead.bag"), "--fake", "--setup", str(bad)], env=env,

@@ -6,7 +6,6 @@ import threading
 import time
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-os.environ.setdefault("ROS_DOMAIN_ID", "68")
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
@@ -16,6 +15,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 
 from hexapod_ros.io.config import config_dir  # noqa: E402
 from helpers import surge_design, wait_for  # noqa: E402
+from spin import spin  # noqa: E402
 
 SETUP = str(config_dir() / "setup_dry_cylinder.yaml")
 
@@ -30,16 +30,16 @@ def trajectory(tmp_path_factory):
     return path, design_json
 
 
-def test_galil_link_lost_mid_motion_aborts_the_experiment(trajectory, tmp_path):
+def test_galil_link_lost_mid_motion_aborts_the_experiment(trajectory, tmp_path, ros_domain):
     from hexapod_ros.io.bags import ABORT, START, TRIGGER, read_bag
     from hexapod_ros.nodes.daq import DaqNode
     from hexapod_ros.nodes.galil_bridge import GalilBridgeNode
     from hexapod_ros.nodes.loadcell import LoadcellNode
     from hexapod_ros.nodes.planner import PlannerNode
     from hexapod_ros.nodes.recorder import RecorderNode
-    from hexapod_ros.nodes.campaign_runner import CampaignRunner
+    from hexapod_ros.nodes.campaign_graph import CampaignRunner
     ctx = rclpy.context.Context()
-    rclpy.init(context=ctx)
+    rclpy.init(context=ctx, domain_id=ros_domain.id)
     nodes = []
     try:
         bridge = GalilBridgeNode(context=ctx, parameter_overrides=P(fake=True, fake_motion_delay_s=0.0, fake_homed=True))
@@ -52,11 +52,7 @@ def test_galil_link_lost_mid_motion_aborts_the_experiment(trajectory, tmp_path):
         recorder = RecorderNode(context=ctx, parameter_overrides=P(bag=str(tmp_path / "abort.bag")))
         runner = CampaignRunner(context=ctx)
         nodes += [recorder, runner]
-        ex = MultiThreadedExecutor(num_threads=6, context=ctx)
-        for n in nodes:
-            ex.add_node(n)
-        th = threading.Thread(target=ex.spin, daemon=True)
-        th.start()
+        ex, th = spin(nodes, ctx)
         time.sleep(1.0)
         runner.publish_setup(open(SETUP).read())
         path, dj = trajectory
@@ -100,7 +96,7 @@ def test_galil_link_lost_mid_motion_aborts_the_experiment(trajectory, tmp_path):
         gc.collect()
 
 
-def test_a_daq_overrun_is_visible_in_the_bag(tmp_path):
+def test_a_daq_overrun_is_visible_in_the_bag(tmp_path, ros_domain):
     """Blocks lost at the DAQ (an overrun) show in the recorded /loadcell/raw and /loadcell/wrench as a first_index
     gap: the identification will leave those periods out (never filled in)."""
     from hexapod_ros.hardware.daq import FakeDaqBackend
@@ -113,7 +109,7 @@ def test_a_daq_overrun_is_visible_in_the_bag(tmp_path):
     fake = FakeDaqBackend(cal, source=lambda t: np.tile([0.0, 0.0, 163.5, 0.0, 0.0, 0.0], (t.size, 1)),
                           drop_blocks=[40, 41])
     ctx = rclpy.context.Context()
-    rclpy.init(context=ctx)
+    rclpy.init(context=ctx, domain_id=ros_domain.id)
     nodes = []
     try:
         recorder = RecorderNode(context=ctx, parameter_overrides=P(bag=str(tmp_path / "overrun.bag"),

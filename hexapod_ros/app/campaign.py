@@ -1,6 +1,12 @@
-"""A simulated campaign: a multisine design played on the twin and recorded as a contract bag (no ROS graph).
+"""A campaign: a checked Part B design loaded for the live graph (:func:`load_campaign`), or played on the twin and
+recorded as a contract bag without a graph (:func:`simulate_campaign`).
 
-The bag holds what the recorder of the live graph writes (CONTRACT.md): ``/hexapod/setup`` once, then per
+:func:`load_campaign` reads design.json, its experiments' trajectory files (written next to it by
+``hexapod-multisine design``) and the set-up into a :class:`Campaign`: what ``hexapod-run`` and the runner node walk
+(:mod:`hexapod_ros.app.campaign_loop`) and the size of the bag it will record (:mod:`hexapod_ros.io.disk_space`).
+
+In a simulated campaign
+the bag holds what the recorder of the live graph writes (CONTRACT.md): ``/hexapod/setup`` once, then per
 experiment START (at rest, after the tare), TRIGGER (the first setpoint sample is due), the setpoint stream from
 the first ramp-in to the last ramp-out sample and END; the ``/loadcell/wrench`` stream runs continuously across
 the campaign with its own ``first_index`` origin, rate and clock phase.
@@ -8,22 +14,101 @@ the campaign with its own ``first_index`` origin, rate and clock phase.
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
 from hexapod_ros.core.multisine import Design, experiment_signal
 from hexapod_ros.core.twin import Periodic, TwinModel, radiation_kernel, simulate_wrench
 from hexapod_ros.io import bags
+from hexapod_ros.io.config import ConfigError
+from hexapod_ros.io.design import design_to_dict, read_design
+from hexapod_ros.io.disk_space import check_free_space, expected_bag_bytes, expected_streams
+from hexapod_ros.io.setup import Setup, load_setup
 
-__all__ = ["simulate_campaign", "CLOCK_ORIGIN_NS"]
+__all__ = ["simulate_campaign", "CLOCK_ORIGIN_NS", "Campaign", "CampaignExperiment", "CampaignError",
+           "load_campaign"]
 
 CLOCK_ORIGIN_NS = 1_767_225_600 * 1_000_000_000  # 2026-01-01T00:00:00Z: simulated bags start here
 _NS = 1_000_000_000
 
 
+class CampaignError(ConfigError):
+    """A design that cannot be run: what is missing or wrong, naming the file, the experiment or the option."""
+
+
+class CampaignExperiment(NamedTuple):
+    """One experiment to run: its id (``expNN``), its checked trajectory file, its contract design_json (text)."""
+    experiment_id: str
+    trajectory: Path
+    design_json: str
+
+
+@dataclass(frozen=True)
+class Campaign:
+    """A design loaded for the live graph: the set-up (its YAML text is published on ``/hexapod/setup``) and the
+    experiments chosen, in recording order."""
+    design_file: Path
+    setup_file: str
+    setup: Setup
+    experiments: tuple
+
+    @property
+    def setup_text(self) -> str:
+        return self.setup.text
+
+    def design_jsons(self) -> list:
+        return [json.loads(e.design_json) for e in self.experiments]
+
+    def expected_bag_bytes(self, pose_topics=()) -> int:
+        """The expected size of the campaign's bag (:func:`hexapod_ros.io.disk_space.expected_bag_bytes`), with a
+        camera tracker's ``pose_topics``."""
+        designs = self.design_jsons()
+        rate = float(designs[0]["sample_rate"]) if designs else 1000.0
+        return expected_bag_bytes(designs, expected_streams(rate, pose_topics))
+
+    def check_free_space(self, bag, pose_topics=()) -> dict:
+        """:func:`hexapod_ros.io.disk_space.check_free_space` at ``bag`` for this campaign (DiskSpaceError)."""
+        return check_free_space(bag, self.expected_bag_bytes(pose_topics))
+
+
+def load_campaign(design, setup_file=None, experiments=None, *, setup_option: str = "--setup",
+                  experiments_option: str = "--experiments") -> Campaign:
+    """The :class:`Campaign` of a design file: ``setup_file`` (default: the one the design was checked with),
+    ``experiments`` (indices, or their text ``"0,1"``; None, empty or ``[-1]``: all). :class:`CampaignError` (a ValueError) names what is
+    missing or wrong and the option to give (``setup_option``, ``experiments_option``)."""
+    doc = read_design(design)
+    exps = doc["experiments"]
+    setup_file = setup_file or (doc.get("safety") or {}).get("setup")
+    if not setup_file:
+        raise CampaignError(f"{design}: no set-up recorded in the design; give {setup_option}")
+    setup = load_setup(setup_file)
+    if isinstance(experiments, str) and experiments:  # the CLI's "0,1"
+        try:
+            chosen = [int(x) for x in experiments.split(",")]
+        except ValueError:
+            raise CampaignError(f"{experiments_option}: expected indices like 0,1, got {experiments!r}") from None
+    else:
+        chosen = range(len(exps)) if not experiments or list(experiments) == [-1] else [int(i) for i in experiments]
+    bad = [i for i in chosen if not 0 <= i < len(exps)]
+    if bad:
+        raise CampaignError(f"{experiments_option}: {bad} not in the design's experiments 0..{len(exps) - 1}")
+    todo = []
+    for i in chosen:
+        e = exps[i]
+        if not e.get("trajectory"):
+            raise CampaignError(f"{design}: experiment {i} has no trajectory file (the design did not pass its "
+                                "safety check, or was written without trajectories)")
+        path = Path(design).parent / e["trajectory"]
+        if not path.is_file():
+            raise CampaignError(f"{path}: missing trajectory of experiment {i}")
+        todo.append(CampaignExperiment(f"exp{i:02d}", path, json.dumps(e["design_json"])))
+    return Campaign(Path(design), str(setup_file), setup, tuple(todo))
+
+
 def _design_json(design: Design, experiment: int) -> dict:
-    from hexapod_ros.io.design import design_to_dict
     return design_to_dict(design)["experiments"][experiment]["design_json"]
 
 

@@ -3,7 +3,7 @@
     hexapod-run DESIGN.json --bag BAG [--setup SETUP.yaml] [--fake] [--fake-delay S] [--noise-v V]
                 [--identify DIR] [--experiments 0,1] [--quiet]
 
-Walks the procedure for every experiment of the design (:mod:`hexapod_ros.nodes.campaign_runner`: check, tare, START, execute,
+Walks the procedure for every experiment of the design (:mod:`hexapod_ros.nodes.campaign_graph`: check, tare, START, execute,
 TRIGGER, END or ABORT) against the planner, Galil bridge and load-cell nodes on the graph, while a recorder in this
 process writes BAG (the contract's topics plus the actuator feedback). ``--fake`` starts the fake hardware in this
 process as well: the planner, a Galil bridge on a fake DMC-4080 (the motion ``--fake-delay`` s after the trigger),
@@ -24,34 +24,97 @@ this process only, which stops them after the abort) and get SIGTERM if this pro
 """
 from __future__ import annotations
 
-import json
+import ctypes
 import os
 import signal
+import socket
+import subprocess
 import sys
 import threading
 import time
 from pathlib import Path
 
+import rclpy
+from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
+
+from hexapod_ros.app.campaign import load_campaign
 from hexapod_ros.cli.errors import Parser, number
+from hexapod_ros.cli.sysid import main as sysid
+from hexapod_ros.cli.track import main as track
+from hexapod_ros.contract import FEEDBACK_TOPIC, SATURATION_TOPIC, TRACKED_POSE_TOPIC
+from hexapod_ros.io.config import ConfigError, config_dir
+from hexapod_ros.io.design import DesignFileError
+from hexapod_ros.io.disk_space import DiskSpaceError
+from hexapod_ros.io.setup import load_setup
+from hexapod_ros.nodes.camera_tracker import CameraTrackerNode
+from hexapod_ros.nodes.campaign_graph import CampaignRunner
+from hexapod_ros.nodes.daq import DaqNode
+from hexapod_ros.nodes.galil_bridge import GalilBridgeNode
+from hexapod_ros.nodes.loadcell import LoadcellNode
+from hexapod_ros.nodes.planner import PlannerNode
+from hexapod_ros.nodes.recorder import RecorderNode
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
 __all__ = ["main"]
 
+TRACK_TOPICS = [TRACKED_POSE_TOPIC, "/camera_tracker/pose_error"]
+#: the fake hardware's node classes, for --fake-in-process
+FAKE_NODE_CLASSES = {"galil_bridge": GalilBridgeNode, "planner": PlannerNode, "daq": DaqNode,
+                     "loadcell": LoadcellNode, "camera_tracker": CameraTrackerNode}
+#: hexapod-run's options after DESIGN, in --help order: (name, add_argument keywords)
+OPTIONS = (
+    ("--bag", dict(required=True, help="the bag to record (a new directory)")),
+    ("--setup", dict(help="set-up YAML (default: the design's, from its safety check)")),
+    ("--fake", dict(action="store_true", help="start the fake hardware nodes, one process each (as an operator "
+                                              "would with ros2 run)")),
+    ("--fake-in-process", dict(action="store_true", help="with --fake: all nodes in this process")),
+    ("--fake-delay", dict(type=number(0.0, 1.0, "s"), default=0.0411, help="fake controller: s from trigger to "
+                                                                            "motion")),
+    ("--noise-v", dict(type=number(0.0, 1.0, "V"), default=2e-4, help="fake DAQ: gauge noise, V rms")),
+    ("--experiments", dict(help="comma-separated experiment indices (default: all)")),
+    ("--identify", dict(help="identify the bag into this directory at the end")),
+    ("--track", dict(action="store_true", help="record the camera tracker's poses (with --fake: start it on the "
+                                               "synthetic camera) and write BAG.tracking/ (hexapod-track report) "
+                                               "at the end")),
+    ("--keep-saturated", dict(action="store_true", help="do not abort on load-cell saturation: record through it "
+                                                        "(flagged on /loadcell/saturation; the identification "
+                                                        "leaves those periods out)")),
+    ("--quiet", dict(action="store_true")),
+)
+
 
 def _params(**kw):
-    from rclpy.parameter import Parameter
     return [Parameter(k, value=v) for k, v in kw.items()]
 
 
-TRACK_TOPICS = ["/camera_tracker/platform_pose", "/camera_tracker/pose_error"]
 def _die_with_parent():  # pragma: no cover - runs in the child between fork and exec
     """Linux: the child gets SIGTERM when this process dies (prctl PR_SET_PDEATHSIG), even by SIGKILL."""
     try:
-        import ctypes
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)
     except (OSError, AttributeError):
         pass
+
+
+class InProcessRunner(CampaignRunner):
+    """hexapod-run's runner: its recorder runs in this process and is finalised once the executor has stopped (its
+    ``~/stop`` from a callback races rclpy's MultiThreadedExecutor), so after an abort the bag is not closed here:
+    it is given half a second of the platform at rest after the ABORT."""
+
+    def close_bag(self, timeout: float = 3.0):
+        self.wait_wrench_past(self.now_ns() + int(0.5e9), timeout=timeout)
+
+
+def reporter(say):
+    """The campaign loop's ``report(experiment, step, message)`` as hexapod-run's lines."""
+    def report(eid: str, step: str, message: str) -> None:
+        if step == "progress":
+            say(message)
+        elif step != "bag":
+            say(f"{eid}: {message}" if eid else f"error: {message}")
+    return report
 
 
 def fake_node_parameters(setup_file, fake_delay: float, noise_v: float, start_delay_s: float,
@@ -63,7 +126,6 @@ def fake_node_parameters(setup_file, fake_delay: float, noise_v: float, start_de
     controller's delay, calibrated with the fake rig's true placement). With ``fake_port`` the fake DMC-4080 is a
     node of its own (``fake_galil``, listening on that port, first in the list) and the bridge connects to it, as to
     a real controller; without, the bridge runs the fake in its own process (``fake: true``, one-process graphs)."""
-    from hexapod_ros.io.config import config_dir
     tracker = [("camera_tracker", {"backend": "synthetic", "setup_file": str(setup_file), "rate_hz": 5.0,
                                    "camera_file": str(config_dir() / "camera_fake_1mp.yaml"),
                                    "handeye_file": str(config_dir() / "handeye_fake.yaml"),
@@ -76,7 +138,6 @@ def fake_node_parameters(setup_file, fake_delay: float, noise_v: float, start_de
                   # the fake DAQ), so no measured pose; identification then uses the commanded input and says so
                   [("galil_bridge", {"fake": True, "fake_motion_delay_s": float(fake_delay),
                                      "setup_file": str(setup_file), "measured_pose": False})])
-    from hexapod_ros.io.setup import load_setup
     # the platform-mounted IMU (Part H): only for a set-up that says where it sits
     # (200 Hz: one sensor_msgs/Imu a sample; at 400 Hz a loaded 2-core host's recorder fell behind. The
     # accelerometer's low-pass at 40 Hz, the BMI088's oversampled setting for 200 Hz, not its normal 80 Hz: with
@@ -99,9 +160,6 @@ def spawn_fake_nodes(setup_file, fake_delay: float, noise_v: float, log_path, tr
     The planner's sample 0 is due 5 s after acceptance: a 202 s trajectory is a 19 MB message between processes,
     which the bridge checks again and pre-loads before its release (with 2 s, one release of a fresh-clone run came
     38 ms late)."""
-    import socket
-    import subprocess
-    import time
     with socket.socket() as probe:  # a free loopback port for the fake controller
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
@@ -138,8 +196,6 @@ def exited(procs) -> str:
 
 def stop_processes(procs, timeout: float = 10.0) -> None:
     """SIGINT each (the nodes shut down cleanly), then kill what is left after ``timeout``."""
-    import signal
-    import subprocess
     for p in procs:
         if p.poll() is None:
             p.send_signal(signal.SIGINT)
@@ -153,62 +209,15 @@ def stop_processes(procs, timeout: float = 10.0) -> None:
 def main(argv=None) -> int:
     ap = Parser(prog="hexapod-run", description=__doc__.split("\n\n")[0])
     ap.add_argument("design")
-    ap.add_argument("--bag", required=True, help="the bag to record (a new directory)")
-    ap.add_argument("--setup", help="set-up YAML (default: the design's, from its safety check)")
-    ap.add_argument("--fake", action="store_true",
-                    help="start the fake hardware nodes, one process each (as an operator would with ros2 run)")
-    ap.add_argument("--fake-in-process", action="store_true", help="with --fake: all nodes in this process")
-    ap.add_argument("--fake-delay", type=number(0.0, 1.0, "s"), default=0.0411,
-                    help="fake controller: s from trigger to motion")
-    ap.add_argument("--noise-v", type=number(0.0, 1.0, "V"), default=2e-4, help="fake DAQ: gauge noise, V rms")
-    ap.add_argument("--experiments", help="comma-separated experiment indices (default: all)")
-    ap.add_argument("--identify", help="identify the bag into this directory at the end")
-    ap.add_argument("--track", action="store_true",
-                    help="record the camera tracker's poses (with --fake: start it on the synthetic camera) and "
-                         "write BAG.tracking/ (hexapod-track report) at the end")
-    ap.add_argument("--keep-saturated", action="store_true",
-                    help="do not abort on load-cell saturation: record through it (flagged on /loadcell/saturation; "
-                         "the identification leaves those periods out)")
-    ap.add_argument("--quiet", action="store_true")
+    for name, kw in OPTIONS:
+        ap.add_argument(name, **kw)
     args = ap.parse_args(argv)
-
-    from hexapod_ros.io.config import ConfigError
-    from hexapod_ros.io.design import DesignFileError, read_design
-    from hexapod_ros.io.disk_space import DiskSpaceError, check_free_space, expected_bag_bytes, expected_streams
-    from hexapod_ros.io.setup import load_setup
     say = (lambda *_: None) if args.quiet else (lambda m: print(f"hexapod-run: {m}", file=sys.stderr, flush=True))
     try:
-        doc = read_design(args.design)
-        exps = doc["experiments"]
-        setup_file = args.setup or (doc.get("safety") or {}).get("setup")
-        if not setup_file:
-            raise ConfigError(f"{args.design}: no set-up recorded in the design; give --setup")
-        setup = load_setup(setup_file)
-        chosen = range(len(exps))
-        if args.experiments:
-            try:
-                chosen = [int(x) for x in args.experiments.split(",")]
-            except ValueError:
-                raise ConfigError(f"--experiments: expected indices like 0,1, got {args.experiments!r}") from None
-            bad = [i for i in chosen if not 0 <= i < len(exps)]
-            if bad:
-                raise ConfigError(f"--experiments: {bad} not in the design's experiments 0..{len(exps) - 1}")
-        todo = []
-        for i in chosen:
-            e = exps[i]
-            if not e.get("trajectory"):
-                raise ConfigError(f"{args.design}: experiment {i} has no trajectory file (the design did not pass "
-                                  "its safety check, or was written without trajectories)")
-            path = Path(args.design).parent / e["trajectory"]
-            if not path.is_file():
-                raise ConfigError(f"{path}: missing trajectory of experiment {i}")
-            todo.append((f"exp{i:02d}", path, json.dumps(e["design_json"])))
+        campaign = load_campaign(args.design, args.setup, args.experiments)
         if Path(args.bag).exists():
             raise ConfigError(f"--bag {args.bag}: exists already, not overwriting")
-        designs = [json.loads(dj) for _, _, dj in todo]
-        expected = expected_bag_bytes(designs, expected_streams(float(designs[0]["sample_rate"]) if designs
-                                                                else 1000.0, TRACK_TOPICS if args.track else ()))
-        space = check_free_space(args.bag, expected)
+        space = campaign.check_free_space(args.bag, TRACK_TOPICS if args.track else ())
     except DiskSpaceError as exc:
         print(f"hexapod-run: error: not enough disk space for --bag {args.bag}: {exc}", file=sys.stderr)
         return 2
@@ -217,13 +226,7 @@ def main(argv=None) -> int:
         return 2
     say(f"disk: {space['free'] / 1e6:.0f} MB free at {space['directory']}, the bag needs about "
         f"{space['expected'] / 1e6:.1f} MB")
-
-    import rclpy
-    from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
-    from rclpy.signals import SignalHandlerOptions
-    from hexapod_ros.io.bags import SATURATION_TOPIC
-    from hexapod_ros.nodes.recorder import RecorderNode
-    from hexapod_ros.nodes.campaign_runner import CampaignRunner, RunnerError
+    setup_file, todo = campaign.setup_file, list(campaign.experiments)
 
     procs = []
     if args.fake and not args.fake_in_process:
@@ -239,20 +242,12 @@ def main(argv=None) -> int:
     old_handlers = {}
     try:
         if args.fake and args.fake_in_process:
-            from hexapod_ros.nodes.daq import DaqNode
-            from hexapod_ros.nodes.galil_bridge import GalilBridgeNode
-            from hexapod_ros.nodes.loadcell import LoadcellNode
-            from hexapod_ros.nodes.planner import PlannerNode
-            from hexapod_ros.nodes.camera_tracker import CameraTrackerNode
-            classes = {"galil_bridge": GalilBridgeNode, "planner": PlannerNode, "daq": DaqNode,
-                       "loadcell": LoadcellNode, "camera_tracker": CameraTrackerNode}
             for module, params in fake_node_parameters(setup_file, args.fake_delay, args.noise_v, 0.5, args.track):
                 if module != "imu":  # 200 messages a second in the one interpreter: the IMU runs as a process only
-                    nodes.append(classes[module](parameter_overrides=_params(**params)))
+                    nodes.append(FAKE_NODE_CLASSES[module](parameter_overrides=_params(**params)))
         recorder = RecorderNode(parameter_overrides=_params(
-            bag=str(args.bag), topics=["/hexapod/actuator_feedback", SATURATION_TOPIC]
-            + (TRACK_TOPICS if args.track else [])))
-        runner = CampaignRunner(abort_on_saturation=not args.keep_saturated)
+            bag=str(args.bag), topics=[FEEDBACK_TOPIC, SATURATION_TOPIC] + (TRACK_TOPICS if args.track else [])))
+        runner = InProcessRunner(abort_on_saturation=not args.keep_saturated)
         nodes += [recorder, runner]
 
         def on_signal(signum, _frame):
@@ -292,36 +287,16 @@ def main(argv=None) -> int:
             say(f"error: services not available after 180 s: {', '.join(missing)} (are the nodes running?)")
             status, todo = 1, []
         time.sleep(1.0)  # discovery: the recorder subscribes before anything is published
-        runner.publish_setup(setup.text)
+        runner.publish_setup(campaign.setup_text)
         say(f"recording {args.bag}; {len(todo)} experiment(s)")
-        last_end = 0
-        try:
-            if todo and runner.interrupted is None:
-                runner.prepare_bridge(fake=args.fake, progress=say)
-        except RunnerError as exc:
-            say(f"error: {exc}")
-            status, todo = 1, []
-        for eid, path, dj in todo:
-            if runner.interrupted is not None:
-                break
-            say(f"{eid}: check, tare, start")
-            try:
-                out = runner.run_experiment(eid, path, dj, progress=say)
-            except RunnerError as exc:
-                say(f"{eid}: {exc}")
-                status = 1
-                break
-            say(f"{eid}: {out.message}")
-            if not out.ok:
-                status = 1
-                break
-            last_end = out.end_ns
+        # the procedure (app/campaign_loop.py); after an abort the bag shows the platform at rest (close_bag)
+        result = runner.loop.run(todo, reporter(say),
+                                 prepare=[lambda: runner.prepare_bridge(fake=args.fake, progress=say)])
+        status = status or int(result.failed)
         if runner.interrupted is not None:
             say(f"interrupted: {runner.stop_bridge()}")  # whatever step it came in, nothing moves on
-        if status:  # the bag shows the stop: half a second of the platform at rest after the ABORT
-            runner.wait_wrench_past(runner.get_clock().now().nanoseconds + int(0.5e9), timeout=3.0)
-        if status == 0 and runner.interrupted is None and last_end and \
-                not runner.wait_wrench_past(last_end + int(0.2e9), timeout=120.0):
+        if status == 0 and runner.interrupted is None and result.last_end_ns and \
+                not runner.wait_wrench_past(result.last_end_ns + int(0.2e9), timeout=120.0):
             say("warning: the wrench stream did not reach the end of the last experiment")
         # the recorder is in this process: its finalise() is what its ~/stop does, called once the executor has
         # stopped (destroying subscriptions from a callback races rclpy's MultiThreadedExecutor)
@@ -345,10 +320,8 @@ def main(argv=None) -> int:
     if signalled:
         return 128 + signalled["signum"]
     if status == 0 and args.track:
-        from hexapod_ros.cli.track import main as track
         status = track(["report", str(args.bag), "--out", str(args.bag).rstrip("/") + ".tracking"])
     if status == 0 and args.identify:
-        from hexapod_ros.cli.sysid import main as sysid
         return sysid(["identify", str(args.bag), "--out", args.identify] + (["--quiet"] if args.quiet else []))
     return status
 

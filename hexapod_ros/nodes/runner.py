@@ -2,35 +2,33 @@
 
     ros2 run hexapod_ros runner --ros-args -p design:=/data/siso/design.json
 
-Parameters: ``design`` (a hexapod-multisine design.json with its experiment files), ``setup_file`` ('' = the one the
-design was checked with), ``experiments`` (indices; empty = all), ``home_before_run`` (call the bridge's ``~/home``
-before the first experiment: fake hardware; otherwise a bridge that is not homed or is latched refuses the run),
-``abort_on_saturation``, ``diagnostics_timeout_s``, ``diagnostics_period_s``. Service ``~/run`` (std_srvs/Trigger)
-starts the campaign in the background (refused while one runs); ``~/progress`` (std_msgs/String JSON: experiment,
-step, message) reports each step and ``/diagnostics`` the state. The recorder is a node of its own (``recorder``,
-told to record ``/loadcell/saturation`` too), started before the run, as in the tank: before the first experiment
-the free space at its bag (its diagnostics' ``bag``) is checked against the campaign's expected size; after an abort
-(:mod:`hexapod_ros.nodes.campaign_runner`) the bag is closed through its ``~/stop``. A shutdown (SIGINT/SIGTERM) during a campaign
-aborts the running experiment first.
+The campaign is loaded at start (:func:`hexapod_ros.app.campaign.load_campaign`) and walked by
+:class:`hexapod_ros.app.campaign_loop.CampaignLoop` over :class:`hexapod_ros.nodes.campaign_graph.CampaignRunner`.
+Service ``~/run`` (std_srvs/Trigger) starts the campaign in the background (refused while one runs); ``~/progress``
+(std_msgs/String JSON: experiment, step, message) reports each step and ``/diagnostics`` the state. The recorder is a
+node of its own (``recorder``, told to record ``/loadcell/saturation`` too), started before the run, as in the tank:
+before the first experiment the free space at its bag (its diagnostics' ``bag``) is checked against the campaign's
+expected size; after an abort the bag is closed through its ``~/stop``. A shutdown (SIGINT/SIGTERM) during a
+campaign aborts the running experiment first.
 """
 from __future__ import annotations
 
 import json
 import sys
 import threading
-from pathlib import Path
 
-from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from hexapod_ros.io.bags import SATURATION_TOPIC
-from hexapod_ros.io.disk_space import DiskSpaceError, check_free_space, expected_bag_bytes, expected_streams
-from hexapod_ros.nodes.common import ParameterError, declare_parameters, diagnostic_status, run_node, stream_qos
-from hexapod_ros.nodes.campaign_runner import CampaignRunner, RunnerError
+from hexapod_ros.app.campaign import load_campaign
+from hexapod_ros.app.campaign_loop import RunnerError
+from hexapod_ros.contract import EVENTS, SATURATION_TOPIC
+from hexapod_ros.io.disk_space import DiskSpaceError
+from hexapod_ros.nodes.campaign_graph import CampaignRunner
+from hexapod_ros.nodes.common import Diagnostics, ParameterError, declare_parameters, qos, run_node
 
-__all__ = ["RunnerNode", "main"]
+__all__ = ["RunnerNode", "main", "PARAMETERS"]
 
 PARAMETERS = {
     "design": ("", "hexapod-multisine design.json (its experiment_NN.npz next to it)"),
@@ -43,29 +41,6 @@ PARAMETERS = {
 }
 
 
-def load_campaign(design: str, setup_file: str = "", experiments=None):
-    """(set-up text, [(experiment_id, trajectory path, design_json text)]) of a design file; ValueError naming what
-    is missing."""
-    from hexapod_ros.io.design import read_design
-    from hexapod_ros.io.setup import load_setup
-    doc = read_design(design)
-    setup_file = setup_file or (doc.get("safety") or {}).get("setup")
-    if not setup_file:
-        raise ValueError(f"{design}: no set-up recorded in the design; give setup_file")
-    setup = load_setup(setup_file)
-    exps = doc["experiments"]
-    todo = []
-    for i in (range(len(exps)) if not experiments or list(experiments) == [-1] else experiments):
-        e = exps[int(i)]
-        if not e.get("trajectory"):
-            raise ValueError(f"{design}: experiment {i} has no trajectory file (it did not pass its safety check)")
-        path = Path(design).parent / e["trajectory"]
-        if not path.is_file():
-            raise ValueError(f"{path}: missing trajectory of experiment {i}")
-        todo.append((f"exp{int(i):02d}", path, json.dumps(e["design_json"])))
-    return setup.text, todo
-
-
 class RunnerNode(CampaignRunner):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -73,28 +48,34 @@ class RunnerNode(CampaignRunner):
         if not self.p["design"]:
             raise ParameterError("parameter 'design': the campaign's design.json is required")
         try:
-            self.setup_text, self.todo = load_campaign(self.p["design"], self.p["setup_file"], self.p["experiments"])
+            self.campaign = load_campaign(self.p["design"], self.p["setup_file"], self.p["experiments"],
+                                          setup_option="setup_file", experiments_option="experiments")
         except (ValueError, OSError, KeyError) as exc:
             raise ParameterError(f"parameter 'design': {exc}") from exc
-        self._abort_on_saturation = bool(self.p["abort_on_saturation"])
+        self.todo = list(self.campaign.experiments)
         if not self.p["diagnostics_timeout_s"] > 0:
             raise ParameterError(f"parameter 'diagnostics_timeout_s': expected > 0, got "
                                  f"{self.p['diagnostics_timeout_s']}")
-        self._diag_timeout = float(self.p["diagnostics_timeout_s"])
+        self.watcher.abort_on_saturation = bool(self.p["abort_on_saturation"])
+        self.watcher.timeout_s = float(self.p["diagnostics_timeout_s"])
         self._lock = threading.Lock()
         self._thread = None
         self._state = {"state": "idle", "done": 0, "last": "ready"}
-        self._progress_pub = self.create_publisher(String, "~/progress", stream_qos(100))
-        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._progress_pub = self.create_publisher(String, "~/progress", qos(EVENTS))
+        self._diag = Diagnostics(self, "runner", "campaign")
         group = MutuallyExclusiveCallbackGroup()
         self.create_service(Trigger, "~/run", self._on_run, callback_group=group)
         self.create_timer(self.p["diagnostics_period_s"], self._diagnostics, callback_group=group)
         self.get_logger().info(f"ready: {len(self.todo)} experiment(s) of {self.p['design']}")
 
     def _say(self, eid: str, step: str, message: str):
+        """One ``~/progress`` message (the loop's ``bag`` step is reported as ``progress``)."""
+        step = "progress" if step == "bag" else step
         self._progress_pub.publish(String(data=json.dumps({"experiment": eid, "step": step, "message": message})))
         with self._lock:
             self._state["last"] = f"{eid}: {message}"
+            if step == "done":
+                self._state["done"] += 1
 
     def _on_run(self, request, response):
         with self._lock:
@@ -109,48 +90,26 @@ class RunnerNode(CampaignRunner):
 
     def _check_disk(self):
         """Free space at the recorder's bag (from its diagnostics) against the campaign's expected size."""
-        d = self.diagnostics_of("recorder")
+        d = self.watcher.diagnostics_of("recorder")
         if d is None or not d[2].get("bag"):
             self._say("", "progress", "warning: the recorder's bag is unknown (no /diagnostics): free space not "
                                       "checked")
             return
-        designs = [json.loads(dj) for _, _, dj in self.todo]
-        need = expected_bag_bytes(designs, expected_streams(float(designs[0]["sample_rate"])))
         try:
-            check_free_space(d[2]["bag"], need)
+            self.campaign.check_free_space(d[2]["bag"])
         except DiskSpaceError as exc:
             raise RunnerError(f"not enough disk space for the bag: {exc}") from None
 
+    def _check_saturation_recorded(self):
+        if self.recorder_missing(5.0, (SATURATION_TOPIC,)):
+            self._say("", "progress", f"warning: the recorder does not record {SATURATION_TOPIC} (its "
+                                      "parameter topics): saturation would not be in the bag")
+
     def _campaign(self):
-        self.publish_setup(self.setup_text)
-        todo = self.todo
-        try:
-            self._check_disk()
-            self.prepare_bridge(fake=self.p["home_before_run"], progress=lambda m: self._say("", "progress", m))
-            if self.recorder_missing(5.0, (SATURATION_TOPIC,)):
-                self._say("", "progress", f"warning: the recorder does not record {SATURATION_TOPIC} (its "
-                                          "parameter topics): saturation would not be in the bag")
-        except RunnerError as exc:
-            self._say("", "aborted", str(exc))
-            todo = []
-        aborted = not todo
-        for eid, path, dj in todo:
-            self._say(eid, "start", "check, tare, start")
-            try:
-                out = self.run_experiment(eid, path, dj, progress=lambda m, e=eid: self._say(e, "progress", m))
-            except RunnerError as exc:
-                self._say(eid, "aborted", str(exc))
-                aborted = True
-                break
-            self._say(eid, "done" if out.ok else "aborted", out.message)
-            if not out.ok:
-                aborted = True
-                break
-            with self._lock:
-                self._state["done"] += 1
-        if aborted and todo:
-            ok, message = self.close_bag()
-            self._say("", "progress", f"bag {'closed' if ok else 'not closed'}: {message}")
+        self.publish_setup(self.campaign.setup_text)
+        home = lambda: self.loop.prepare_bridge(fake=self.p["home_before_run"],  # noqa: E731
+                                                progress=lambda m: self._say("", "progress", m))
+        self.loop.run(self.todo, self._say, prepare=(self._check_disk, home, self._check_saturation_recorded))
         with self._lock:
             ok = self._state["done"] == len(self.todo)
             self._state["state"] = "finished" if ok else "aborted"
@@ -167,12 +126,8 @@ class RunnerNode(CampaignRunner):
     def _diagnostics(self):
         with self._lock:
             st = dict(self._state)
-        arr = DiagnosticArray()
-        arr.header.stamp = self.get_clock().now().to_msg()
-        level = "WARN" if st["state"] == "aborted" else "OK"
-        arr.status = [diagnostic_status("runner", "campaign", level, st["last"],
-                                        {"state": st["state"], "done": st["done"], "experiments": len(self.todo)})]
-        self._diag_pub.publish(arr)
+        self._diag.publish("WARN" if st["state"] == "aborted" else "OK", st["last"],
+                           {"state": st["state"], "done": st["done"], "experiments": len(self.todo)})
 
 
 def main(args=None) -> int:
