@@ -1,9 +1,10 @@
-"""Shared fixtures and *independent* reference math for the tests of the numpy core.
+"""Shared fixtures of the test suite, and the markers it sets by itself (fixtures only: the independent reference
+maths is test/reference.py, reached through the ``ref`` fixture or ``import reference``).
 
-Everything below the fixtures recomputes what the code under test computes, by another route: rotations from
-elementary matrices, leg vectors in the base frame straight from the configured joint positions, time derivatives by
-finite differences of a continuous trajectory, eqs. 7-8 assembled by hand and solved with LAPACK. Test files reach it
-through the ``ref`` fixture (this module).
+Markers (registered in setup.cfg; plain ``pytest`` runs ``-m "not slow"``, scripts/test.sh and CI run everything):
+``dds`` on every test that requests the ``ros_domain`` fixture (its module's own DDS domain, test/dds_domain.py);
+``realtime`` on every test with a CPU hog beside it or a wall-clock bound (:data:`REALTIME`); ``slow`` on the tests
+of :data:`SLOW` (measured with ``--durations``; see docs/testing.md).
 
 The geometry in config/hexapod.yaml is being retuned: no test may hard-code a radius, a height, a length or a limit;
 read them from the loaded :class:`Hexapod` (or the YAML document) instead.
@@ -11,24 +12,20 @@ read them from the loaded :class:`Hexapod` (or the YAML document) instead.
 from __future__ import annotations
 
 import copy
-import math
-import sys
-from dataclasses import dataclass
+import gc
+import inspect
 from pathlib import Path
-from typing import Callable
 
-import numpy as np
 import pytest
 import yaml
 
+import reference
+from dds_domain import DomainLease
+from hexapod_ros.io.clearance_file import load_or_build
 from hexapod_ros.io.config import config_dir
-from hexapod_ros.core import clearance as C
-from hexapod_ros.core.geometry import load_hexapod
+from hexapod_ros.io.hexapod_file import load_hexapod
 
 CONFIG_PATH = config_dir() / "hexapod.yaml"
-G0 = 9.80665  # standard gravity, m/s^2
-DEG = math.pi / 180.0
-
 
 # ------------------------------------------------------------------------------------------------ fixtures
 @pytest.fixture(scope="session")
@@ -56,13 +53,22 @@ def cache_dir(tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def table(hexapod, cache_dir):
     """A coarse (1 degree) yoke clearance table of the configured yokes, built once into the session cache."""
-    return C.load_or_build(hexapod.yoke, step_deg=1.0, cache_dir=cache_dir, progress=False)
+    return load_or_build(hexapod.yoke, step_deg=1.0, cache_dir=cache_dir, progress=False)
 
 
 @pytest.fixture(scope="session")
 def ref():
-    """This module: the independent reference implementations below."""
-    return sys.modules[__name__]
+    """The independent reference implementations (test/reference.py)."""
+    return reference
+
+
+@pytest.fixture(scope="module")
+def ros_domain(request):
+    """The test module's own DDS domain (a :class:`dds_domain.DomainLease`, ``.id``, ``.env()``), held from the first
+    test of the module that requests it to the module's end; ``dds_domain.domain_id()`` / ``ros_env()`` reach it
+    from helper classes."""
+    with DomainLease(request.module.__name__) as lease:
+        yield lease
 
 
 @pytest.fixture
@@ -100,227 +106,122 @@ def _walk(doc, dotted):
     return node, parts[-1]
 
 
-# ------------------------------------------------------------------------------------ reference rotations
-def rx(a):
-    a = np.asarray(a, dtype=float)
-    c, s, o, z = np.cos(a), np.sin(a), np.ones_like(a), np.zeros_like(a)
-    return np.stack([np.stack([o, z, z], -1), np.stack([z, c, -s], -1), np.stack([z, s, c], -1)], -2)
+# ------------------------------------------------------------------------------------------------- markers
+# Tests that run long on this machine (2 cores): every test of 3 s or more in a full run (junit times, setup
+# included, measured with the machine shared, so about 3x the times of a quiet machine); a file name alone marks the
+# whole file. Add a test here when `pytest --durations=20` shows it among the slowest of the fast subset.
+SLOW: frozenset = frozenset({
+    "test/test_bridge_fuzz.py",  # 7 s
+    "test/test_diagnosis.py",  # 393 s
+    "test/test_fake_graph.py",  # 9 s
+    "test/test_live_campaign.py",  # 20 s
+    "test/test_runner_abort.py",  # 154 s
+    "test/test_runner_faults.py",  # 48 s
+    "test/test_bad_input.py::test_verify_prediction_delay_findings_tracking_and_missing_files",  # 4 s
+    "test/test_bad_input.py::test_wrench_rate_below_nyquist_of_the_design",  # 9 s
+    "test/test_bag_survival.py::test_a_full_disk_stops_the_recorder_with_error_and_a_nonzero_exit",  # 7 s
+    "test/test_bag_survival.py::test_a_recorder_killed_with_sigkill_leaves_a_bag_readable_to_its_last_chunk",  # 7 s
+    "test/test_bridge_gate.py::test_fuzz_no_unsafe_trajectory_passes_the_gate",  # 8 s
+    "test/test_bridge_gate.py::test_the_whole_check_of_the_papers_202_s_trajectory_fits_in_the_start_delay",  # 7 s
+    "test/test_bridge_gate.py::test_ujoint_violation_inside_the_stroke_is_refused_though_the_streamers_check_passes",
+    "test/test_camera_tracker_node.py::test_eye_to_hand_by_its_services",  # 8 s
+    "test/test_camera_tracker_node.py::test_tracks_the_platform_in_base_against_the_command",  # 5 s
+    "test/test_clearance.py::test_finer_table_is_more_accurate",  # 4 s
+    "test/test_daq_timeline.py::test_fake_daq_records_the_same_bits_under_a_cpu_hog",  # 3 s
+    "test/test_galil_bridge_node.py::test_a_planner_gone_silent_stops_the_motion",  # 3 s
+    "test/test_galil_bridge_node.py::test_a_stop_while_the_bridge_checks_a_trajectory_wins",  # 6 s
+    "test/test_galil_bridge_node.py::test_stop_service_halts_a_running_motion",  # 25 s
+    "test/test_galil_protection.py::test_host_death_stops_within_budget",  # 10 s
+    "test/test_galil_protection.py::test_truth_log_costs_only_the_new_samples",  # 6 s
+    "test/test_hostile.py::test_a_bag_cut_inside_its_end_magic_still_reads_whole",  # 4 s
+    "test/test_hostile.py::test_a_cut_bag_reads_to_its_last_chunk_or_fails_in_one_line_at_any_offset",  # 9 s
+    "test/test_hostile.py::test_a_full_disk_under_out_names_it_and_leaves_nothing_half_written",  # 28 s
+    "test/test_hostile.py::test_bad_node_parameters_exit_2_with_one_line",  # 36 s
+    "test/test_hostile.py::test_recorder_reports_a_wrong_typed_contract_topic_and_malformed_blocks",  # 9 s
+    "test/test_hydro.py::test_paper_cylinder_surge_added_mass_near_displaced_mass",  # 3 s
+    "test/test_hydro.py::test_surge_added_mass_of_long_cylinder_near_displaced_mass",  # 4 s
+    "test/test_imu.py::test_sinusoidal_surge_and_pitch_give_the_expected_amplitude_and_phase",  # 4 s
+    "test/test_limits.py::test_verdicts_agree_with_reference",  # 17 s
+    "test/test_limits.py::test_verdicts_with_external_wrench",  # 7 s
+    "test/test_multisine.py::test_amplitudes_the_hexapod_cannot_reach_are_refused_with_the_constraint_and_scale",  # 7 s
+    "test/test_multisine.py::test_cli_design_writes_everything_and_exits_0",  # 24 s
+    "test/test_multisine.py::test_cli_with_setup_and_optimiser",  # 11 s
+    "test/test_multisine.py::test_design_file_round_trip_rebuilds_the_design_bit_for_bit",  # 13 s
+    "test/test_multisine.py::test_minimax_polish_never_worse_keeps_orthogonality_and_is_reproducible",  # 11 s
+    "test/test_multisine.py::test_more_starts_never_do_worse_and_need_an_rng",  # 5 s
+    "test/test_multisine.py::test_optimised_crest_factors_are_below_schroeder_phases",  # 6 s
+    "test/test_multisine.py::test_optimised_crest_factors_below_schroeder_for_an_orthogonal_pair",  # 4 s
+    "test/test_multisine.py::test_optimised_phases_keep_the_orthogonality_exact",  # 9 s
+    "test/test_multisine.py::test_symmetric_optimisation_keeps_orthogonality_and_mirrors_the_halves",  # 11 s
+    "test/test_multisine.py::test_the_same_seed_gives_the_same_design_and_another_seed_another",  # 5 s
+    "test/test_recorder_replay.py::test_recorder_process_finalises_the_bag_on_a_signal",  # 20 s
+    "test/test_recorder_replay.py::test_replay_cli_exits_2_on_a_bad_bag",  # 5 s
+    "test/test_recorder_replay.py::test_replay_cli_publishes_the_bag_back_byte_for_byte",  # 8 s
+    "test/test_sysid.py::test_cli_simulate_then_identify_writes_the_contract_file",  # 7 s
+    "test/test_sysid.py::test_dry_siso_recovers_the_mass_per_line",  # 62 s
+    "test/test_sysid.py::test_noise_covariance_matches_the_scatter_of_repeated_runs",  # 3 s
+    "test/test_sysid.py::test_wet_siso_recovers_mass_plus_added_mass",  # 9 s
+    "test/test_sysid_input.py::test_gaps_in_the_measured_pose",  # 4 s
+    "test/test_sysid_input.py::test_imu_input_gives_the_mass_within_its_noise",  # 14 s
+    "test/test_sysid_input.py::test_measured_input_removes_the_pid_error",  # 5 s
+    "test/test_sysid_input.py::test_noise_free_imu_reproduces_the_motion_with_tilt_and_lever_arm",  # 4 s
+    "test/test_sysid_node.py::test_live_mode_identifies_what_a_replay_publishes",  # 8 s
+    "test/test_tracking.py::test_bad_frames_give_no_pose_and_say_why",  # 6 s
+    "test/test_tracking.py::test_camera_calibration_from_board_views",  # 11 s
+    "test/test_tracking.py::test_eye_to_hand_recovers_the_camera_in_the_base",  # 40 s
+    "test/test_tracking.py::test_folder_and_video_backends_and_the_calibration_command",  # 22 s
+    "test/test_tracking.py::test_the_board_is_in_view_of_the_camera",  # 9 s
+    "test/test_tracking.py::test_the_synthetic_camera_follows_the_platform",  # 20 s
+    "test/test_tracking.py::test_the_tracking_report_compares_tracked_with_commanded",  # 35 s
+    "test/test_trajectory_io.py::test_write_csv_round_trip_property",  # 5 s
+    "test/test_twin.py::test_impulse_response_settles_onto_the_periodic_answer",  # 5 s
+    # and the largest of the fast subset on a quiet machine (with the module fixtures only they use)
+    "test/test_bad_input.py::test_verify_live_mass",
+    "test/test_bridge_state.py::test_a_stop_at_any_phase_latches_and_nothing_moves_until_rearmed",
+    "test/test_multisine.py::test_hexapod_plan_check_accepts_a_written_experiment",
+    "test/test_sysid.py::test_hidden_delay_is_found_and_removed",
+    "test/test_sysid_input.py::test_imu_input_without_imu_in_platform_falls_back",
+    "test/test_sysid_input.py::test_lost_imu_samples_leave_their_periods_out",
+    "test/test_tracking.py::test_pose_is_recovered_within_half_a_millimetre_and_005_degree",
+})
+# Wall-clock sensitive tests that the source scan below (a CPU hog in the test's own code) does not find.
+REALTIME: frozenset = frozenset({
+    "test/test_bridge_gate.py::test_malformed_fields_are_refused_with_one_line",      # < 0.5 s
+    "test/test_daq_timeline.py::test_truth_stopped_holds_and_no_truth_is_rest",       # 0.4 s < hold < 5 s
+    "test/test_galil.py::test_stop_from_another_thread_halts_motion",                 # < 1 s
+    "test/test_galil_protection.py::test_truth_log_costs_only_the_new_samples",       # a share of the full time
+    "test/test_galil_timebase.py::test_a_trajectory_plays_in_real_time_on_the_controller_clock",
+    "test/test_imu.py::test_node_publishes_imu_at_its_rate_in_its_frame",            # > 200 messages in 1.5 s
+    "test/test_live_campaign.py::test_a_tracked_campaign_records_the_camera_and_reports_it",   # camera frames
+    "test/test_runner_abort.py::test_a_node_that_dies_at_start_is_named_at_once",     # < 60 s
+})
+_HOG_SIGNS = ("CpuHog(", "while True: pass")
 
 
-def ry(a):
-    a = np.asarray(a, dtype=float)
-    c, s, o, z = np.cos(a), np.sin(a), np.ones_like(a), np.zeros_like(a)
-    return np.stack([np.stack([c, z, s], -1), np.stack([z, o, z], -1), np.stack([-s, z, c], -1)], -2)
+def _is_realtime(item) -> bool:
+    if item.nodeid.split("[")[0] in REALTIME:
+        return True
+    fn = getattr(item, "function", None)
+    try:
+        src = inspect.getsource(fn) if fn is not None else ""
+    except (OSError, TypeError):
+        return False
+    return any(s in src for s in _HOG_SIGNS)
 
 
-def rz(a):
-    a = np.asarray(a, dtype=float)
-    c, s, o, z = np.cos(a), np.sin(a), np.ones_like(a), np.zeros_like(a)
-    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
-
-
-def rot(rpy):
-    """R = Rz(yaw) Ry(pitch) Rx(roll) from elementary rotations; rpy (..., 3) -> (..., 3, 3)."""
-    rpy = np.asarray(rpy, dtype=float)
-    return rz(rpy[..., 2]) @ ry(rpy[..., 1]) @ rx(rpy[..., 0])
-
-
-def eq5(roll, pitch, yaw):
-    """Eq. 5 of the paper written out (theta = roll, phi = pitch, Psi = yaw)."""
-    st, ct = math.sin(roll), math.cos(roll)
-    sp, cp = math.sin(pitch), math.cos(pitch)
-    sP, cP = math.sin(yaw), math.cos(yaw)
-    return np.array([
-        [cP * cp, cP * st * sp - sP * ct, ct * cP * sp + sP * st],
-        [sP * cp, sP * st * sp + cP * ct, sP * sp * ct - cP * st],
-        [-sp, cp * st, ct * cp],
-    ])
-
-
-def vee(W):
-    """Vector of the skew part of (..., 3, 3) matrices."""
-    return 0.5 * np.stack([W[..., 2, 1] - W[..., 1, 2], W[..., 0, 2] - W[..., 2, 0], W[..., 1, 0] - W[..., 0, 1]],
-                          -1)
-
-
-# ----------------------------------------------------------------------------- reference leg geometry
-def datum_home(h, datum_t=(0.0, 0.0, 0.0)) -> np.ndarray:
-    """Home position of a motion datum at ``datum_t`` (platform frame, no datum rotation), in base."""
-    return np.array([0.0, 0.0, h.platform_home_z]) + np.asarray(datum_t, dtype=float)
-
-
-def joints_in_base(h, poses, datum_t=(0.0, 0.0, 0.0)) -> np.ndarray:
-    """Platform joint centres in base (N, 6, 3) for datum poses (N, 6); datum at ``datum_t`` in platform.
-
-    joint_i = c + x + R (p_i - t_D): the platform turns about the datum, the datum's home is c.
-    """
-    P = np.atleast_2d(np.asarray(poses, dtype=float))
-    tD = np.asarray(datum_t, dtype=float)
-    R = rot(P[:, 3:])
-    rel = h.platform_joints - tD  # (6, 3)
-    return datum_home(h, tD)[None, None, :] + P[:, None, :3] + np.einsum("nij,kj->nki", R, rel)
-
-
-def legs_in_base(h, poses, datum_t=(0.0, 0.0, 0.0)) -> np.ndarray:
-    """Leg vectors base joint -> platform joint, (N, 6, 3)."""
-    return joints_in_base(h, poses, datum_t) - h.base_joints[None]
-
-
-def lengths(h, poses, datum_t=(0.0, 0.0, 0.0)) -> np.ndarray:
-    return np.linalg.norm(legs_in_base(h, poses, datum_t), axis=-1)
-
-
-# --------------------------------------------------------------------- reference U-joint angles (paper)
-def ujoint_paper(u, n, l_dir):
-    """Paper's construction for one joint: v = (l x u)/|l x u|, c = u x v; alpha = angle n -> c about u,
-    beta = angle c -> l about v. Vectors (3,); returns (alpha, beta)."""
-    u, n, l_dir = (np.asarray(a, dtype=float) for a in (u, n, l_dir))
-    v = np.cross(l_dir, u)
-    v /= np.linalg.norm(v)
-    c = np.cross(u, v)
-    alpha = math.atan2(np.dot(np.cross(n, c), u), np.dot(n, c))
-    beta = math.atan2(np.dot(np.cross(c, l_dir), v), np.dot(c, l_dir))
-    return alpha, beta
-
-
-# ---------------------------------------------------------------------------------- trajectories
-def mj(tau):
-    """Minimum-jerk time law, written here independently of core.motion (clipped to [0, 1])."""
-    tau = np.clip(np.asarray(tau, dtype=float), 0.0, 1.0)
-    return 10 * tau ** 3 - 15 * tau ** 4 + 6 * tau ** 5
-
-
-def s7(tau):
-    """Septic (minimum-snap) time law: zero speed, acceleration and jerk at both ends (clipped to [0, 1]). Sampled
-    finite differences of it are second-order accurate right up to the rest at either end."""
-    tau = np.clip(np.asarray(tau, dtype=float), 0.0, 1.0)
-    return tau ** 4 * (35 - 84 * tau + 70 * tau ** 2 - 20 * tau ** 3)
-
-
-@dataclass
-class Smooth:
-    """A trajectory given as a continuous function of time, at rest before 0 and after ``duration``.
-
-    ``f(t)`` maps times (M,) to poses (M, 6) for t in [0, duration] (it is evaluated at clipped times outside).
-    """
-
-    f: Callable
-    duration: float
-    rate: float
-
-    @property
-    def times(self) -> np.ndarray:
-        n = int(round(self.duration * self.rate))
-        return np.arange(n + 1) / self.rate
-
-    def poses(self, t=None) -> np.ndarray:
-        t = self.times if t is None else np.asarray(t, dtype=float)
-        return self.f(np.clip(t, 0.0, self.duration))
-
-
-def move(amplitude, duration, rate, hold=0.0, law=mj, start=None) -> Smooth:
-    """Move from ``start`` (default home) to ``amplitude`` (6,) with time law ``law`` (minimum jerk), then ``hold`` s
-    at rest there."""
-    A = np.asarray(amplitude, dtype=float)
-    S = np.zeros(6) if start is None else np.asarray(start, dtype=float)
-    return Smooth(lambda t: S[None] + law(t / duration)[:, None] * (A - S)[None], duration + hold, rate)
-
-
-def bump(amplitude, duration, rate, law=mj) -> Smooth:
-    """Out to ``amplitude`` and back, ``law`` each way; the peak is at duration / 2."""
-    A = np.asarray(amplitude, dtype=float)
-    return Smooth(lambda t: law(1.0 - np.abs(2.0 * t / duration - 1.0))[:, None] * A[None], duration, rate)
-
-
-def multisine(amps, freqs, phases, duration, rate, ramp, law=s7) -> Smooth:
-    """Sum of sines per DOF (amps (K, 6), freqs (K,), phases (K, 6)), faded in and out by ``law`` ramps."""
-    amps, freqs, phases = (np.asarray(a, dtype=float) for a in (amps, freqs, phases))
-
-    def f(t):
-        w = law(t / ramp) * law((duration - t) / ramp)
-        s = np.sin(2 * np.pi * freqs[None, :, None] * t[:, None, None] + phases[None])  # (M, K, 6)
-        return w[:, None] * np.einsum("mkj,kj->mj", s, amps)
-
-    return Smooth(f, duration, rate)
-
-
-H_FD = 1e-4  # s, step of the finite differences in time
-
-
-def length_rates(h, traj: Smooth, datum_t=(0.0, 0.0, 0.0), t=None):
-    """Actuator speed and acceleration (N, 6) by central differences of the lengths of the continuous trajectory."""
-    t = traj.times if t is None else t
-    Lm, L0, Lp = (lengths(h, traj.poses(t + d), datum_t) for d in (-H_FD, 0.0, H_FD))
-    return (Lp - Lm) / (2 * H_FD), (Lp - 2 * L0 + Lm) / H_FD ** 2
-
-
-def omega_fd(traj: Smooth, t, h=H_FD):
-    """Angular velocity (M, 3) in base axes from omega^ = dR/dt R^T, by central differences of rotation matrices."""
-    Rm, R0, Rp = (rot(traj.poses(t + d)[:, 3:]) for d in (-h, 0.0, h))
-    return vee((Rp - Rm) / (2 * h) @ np.swapaxes(R0, -1, -2))
-
-
-def leg_force_system(h, poses, datum_t=(0.0, 0.0, 0.0)):
-    """T_L of eq. 8 per pose, (N, 6, 6), columns [l_hat_i; r_i x l_hat_i], r_i from the datum to joint i."""
-    P = np.atleast_2d(np.asarray(poses, dtype=float))
-    J = joints_in_base(h, P, datum_t)
-    legs = J - h.base_joints[None]
-    lhat = legs / np.linalg.norm(legs, axis=-1, keepdims=True)
-    datum_pos = datum_home(h, datum_t)[None, :] + P[:, :3]
-    r = J - datum_pos[:, None, :]
-    T = np.concatenate([lhat, np.cross(r, lhat)], axis=-1)  # (N, 6 legs, 6 rows)
-    return np.swapaxes(T, 1, 2), lhat
-
-
-def bodies_of(h, payload=None):
-    """[(mass, cg in platform, inertia at cg in platform axes)] of the platform and an optional Payload."""
-    out = [(h.platform_mass, np.asarray(h.platform_cg, float), np.asarray(h.platform_inertia, float))]
-    if payload is not None:
-        out.append((payload.mass, np.asarray(payload.cg_in_platform, float),
-                    np.asarray(payload.inertia_at_cg, float)))
-    return out
-
-
-def rigid_loads(h, traj: Smooth, bodies, datum_t=(0.0, 0.0, 0.0), t=None, gravity=G0):
-    """Wrench (N, 6) about the datum, base axes, that the bodies put on the platform: m (g - a_cg) and
-    (c - datum) x m (g - a_cg) - dH/dt, with a_cg and dH/dt by finite differences of the cg path and of
-    H = R I R^T omega along the continuous trajectory."""
-    t = traj.times if t is None else t
-    tD = np.asarray(datum_t, dtype=float)
-    g = np.array([0.0, 0.0, -gravity])
-    c0 = datum_home(h, tD)
-
-    def cg_pos(tt, cg):
-        P = traj.poses(tt)
-        return c0[None] + P[:, :3] + rot(P[:, 3:]) @ (cg - tD)
-
-    def ang_mom(tt, inertia):
-        R = rot(traj.poses(tt)[:, 3:])
-        return np.einsum("nij,njk,nlk,nl->ni", R, np.broadcast_to(inertia, R.shape), R, omega_fd(traj, tt, 1e-5))
-
-    datum_pos = c0[None] + traj.poses(t)[:, :3]
-    out = np.zeros((t.size, 6))
-    for m, cg, inertia in bodies:
-        xm, x0, xp = (cg_pos(t + d, cg) for d in (-H_FD, 0.0, H_FD))
-        a_cg = (xp - 2 * x0 + xm) / H_FD ** 2
-        f = m * (g[None] - a_cg)
-        dH = (ang_mom(t + H_FD, inertia) - ang_mom(t - H_FD, inertia)) / (2 * H_FD)
-        out[:, :3] += f
-        out[:, 3:] += np.cross(x0 - datum_pos, f) - dH
-    return out
-
-
-def leg_forces(h, traj: Smooth, bodies, datum_t=(0.0, 0.0, 0.0), t=None):
-    """Eq. 8 solved with LAPACK (pivoting) for every sample of the continuous trajectory, (N, 6), tension > 0."""
-    t = traj.times if t is None else t
-    T, _ = leg_force_system(h, traj.poses(t), datum_t)
-    w = rigid_loads(h, traj, bodies, datum_t, t)
-    return np.linalg.solve(T, w[..., None])[..., 0]
+@pytest.hookimpl(tryfirst=True)  # before the -m selection of pytest's mark plugin
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if "ros_domain" in item.fixturenames:
+            item.add_marker(pytest.mark.dds)
+        if _is_realtime(item):
+            item.add_marker(pytest.mark.realtime)
+        base = item.nodeid.split("[")[0]
+        if base in SLOW or base.split("::")[0] in SLOW:
+            item.add_marker(pytest.mark.slow)
 
 
 def pytest_sessionfinish(session, exitstatus):
     """rclpy prints "exception was never retrieved" when it collects a task left waiting on a destroyed node; collect
     before pytest prints its summary, so that the summary stays the last line."""
-    import gc
-
     gc.collect()

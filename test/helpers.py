@@ -11,6 +11,8 @@ from diagnostic_msgs.msg import DiagnosticArray
 from hexapod_msgs.msg import TriggerEdge
 from rclpy.executors import SingleThreadedExecutor
 
+from dds_domain import domain_id
+
 from hexapod_ros.hardware.fake_timeline import TRIGGER_LINE_TOPIC
 from hexapod_ros.nodes.common import stream_qos
 
@@ -67,7 +69,7 @@ class FakeRigTruth:
         self.daq_start_ns = None
         self.daq_rate = None
         self._ctx = rclpy.context.Context()
-        rclpy.init(context=self._ctx)
+        rclpy.init(context=self._ctx, domain_id=domain_id())   # the test module's domain (the ros_domain fixture)
         self._node = rclpy.create_node("fake_rig_truth", context=self._ctx)
         self._node.create_subscription(TriggerEdge, TRIGGER_LINE_TOPIC, self._on_edge, stream_qos(100))
         self._node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 50)

@@ -2,8 +2,8 @@
 project's reader up to its last complete chunk, losing at most about a second; a full disk makes the recorder report
 ERROR, count what it could not write and exit non-zero.
 
-The two DDS tests run a real recorder process (``python -m hexapod_ros.nodes.recorder``) on domains 85 and 86; the
-full disk is a real 1 MiB tmpfs (``mount -t tmpfs -o size=1m``), or, where mounting is not permitted, a 1 MiB
+The two DDS tests run a real recorder process (``python -m hexapod_ros.nodes.recorder``), each on a domain of its
+own; the full disk is a real 1 MiB tmpfs (``mount -t tmpfs -o size=1m``), or, where mounting is not permitted, a 1 MiB
 RLIMIT_FSIZE on the recorder process (EFBIG instead of ENOSPC; the test says which it used)."""
 import errno
 import gc
@@ -167,10 +167,10 @@ class _Publisher:
         gc.collect()
 
 
-def test_a_recorder_killed_with_sigkill_leaves_a_bag_readable_to_its_last_chunk(tmp_path):
+def test_a_recorder_killed_with_sigkill_leaves_a_bag_readable_to_its_last_chunk(tmp_path, ros_domain):
     bag = tmp_path / "killed"
-    proc = _recorder(bag, 85)
-    pub = _Publisher(85)
+    proc = _recorder(bag, ros_domain.domain(0))
+    pub = _Publisher(ros_domain.domain(0))
     try:
         assert wait_for(lambda: pub.pub.get_subscription_count() > 0, 30.0), "the recorder did not subscribe"
         time.sleep(0.3)
@@ -214,14 +214,14 @@ def small_disk(tmp_path):
             subprocess.run(["umount", "-l", str(d)], check=False)
 
 
-def test_a_full_disk_stops_the_recorder_with_error_and_a_nonzero_exit(small_disk):
+def test_a_full_disk_stops_the_recorder_with_error_and_a_nonzero_exit(small_disk, ros_domain):
     disk, how = small_disk
     if how == "rlimit":
         print("mount not permitted: a 1 MiB RLIMIT_FSIZE on the recorder instead (EFBIG)")
     bag = disk / "full"
     preexec = (lambda: resource.setrlimit(resource.RLIMIT_FSIZE, (1 << 20, 1 << 20))) if how == "rlimit" else None
-    proc = _recorder(bag, 86, "chunk_period_s:=0.2", "error_linger_s:=0.6", preexec=preexec)
-    pub = _Publisher(86)
+    proc = _recorder(bag, ros_domain.domain(1), "chunk_period_s:=0.2", "error_linger_s:=0.6", preexec=preexec)
+    pub = _Publisher(ros_domain.domain(1))
     rows, rate = 1000, 20000.0                   # 48 kB blocks, 20 per second: ~1 MB/s fills 1 MiB in about 1 s
     try:
         assert wait_for(lambda: pub.pub.get_subscription_count() > 0, 30.0), "the recorder did not subscribe"

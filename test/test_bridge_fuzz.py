@@ -11,7 +11,6 @@ import threading
 import uuid
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-DOMAIN = 82  # this file's own DDS domain
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
@@ -28,6 +27,7 @@ from hexapod_ros.core.kinematics import Datum, inverse_kinematics  # noqa: E402
 from hexapod_ros.nodes.common import latched_qos, stamp_at, stream_qos  # noqa: E402
 from hexapod_ros.nodes.galil_bridge import GalilBridgeNode  # noqa: E402
 from helpers import wait_for  # noqa: E402
+from dds_domain import domain_id  # noqa: E402
 
 FINAL = ("refused", "done", "aborted")
 
@@ -35,7 +35,7 @@ FINAL = ("refused", "done", "aborted")
 class Rig:
     def __init__(self):
         self.ctx = rclpy.context.Context()
-        rclpy.init(context=self.ctx, domain_id=DOMAIN)
+        rclpy.init(context=self.ctx, domain_id=domain_id())
         self.bridge = GalilBridgeNode(context=self.ctx, parameter_overrides=[
             Parameter("fake", value=True), Parameter("fake_motion_delay_s", value=0.0),
             Parameter("fake_homed", value=True), Parameter("use_clearance", value=False),
@@ -67,7 +67,7 @@ class Rig:
 
 
 @pytest.fixture(scope="module")
-def rig():
+def rig(ros_domain):
     r = Rig()
     assert wait_for(lambda: r.diags, 10.0)
     yield r

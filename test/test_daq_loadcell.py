@@ -10,7 +10,6 @@ import time
 
 # DDS stays on this machine even when this file is run without scripts/env.sh.
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-os.environ.setdefault("ROS_DOMAIN_ID", "63")
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
@@ -32,6 +31,7 @@ from hexapod_ros.io.ati_cal import AtiCalError, load_loadcell_config, parse_ati_
 from hexapod_ros.nodes.common import (POSE_CHANNELS, POSE_UNITS, ParameterError, make_sample_block,  # noqa: E402
                                       parse_sample_block, stamp_at, stream_qos)
 from helpers import wait_for  # noqa: E402
+from dds_domain import domain_id  # noqa: E402
 
 SAMPLE = config_dir() / "ati_sample.cal"
 SAMPLE_TEXT = SAMPLE.read_text()
@@ -286,7 +286,7 @@ class Rig:
         self.fake = FakeDaqBackend(cal, source=lambda t: np.tile(self.wrench, (t.size, 1)), noise_v=0.0,
                                    gauge_offset_v=[0.02, -0.01, 0.05, 0.0, 0.03, -0.04])
         self.ctx = rclpy.context.Context()
-        rclpy.init(context=self.ctx)
+        rclpy.init(context=self.ctx, domain_id=domain_id())
         params = [Parameter("sample_rate", value=2000.0), Parameter("block_size", value=50),
                   Parameter("diagnostics_period_s", value=0.1)]
         self.daq = DaqNode(backend=self.fake, context=self.ctx, parameter_overrides=params)
@@ -343,7 +343,7 @@ class Rig:
 
 
 @pytest.fixture
-def rig(cal):
+def rig(cal, ros_domain):
     r = Rig(cal)
     yield r
     r.close()
@@ -496,12 +496,13 @@ def test_overrun_gap_is_flagged_and_saturation_diagnosed(rig):
     assert len(m.data) == len(wr[m.first_index].data) // 6
 
 
+@pytest.mark.usefixtures("ros_domain")
 def test_nodes_refuse_bad_parameters(tmp_path):
     from hexapod_ros.nodes.daq import DaqNode
     from hexapod_ros.nodes.loadcell import LoadcellNode
 
     ctx = rclpy.context.Context()
-    rclpy.init(context=ctx)
+    rclpy.init(context=ctx, domain_id=domain_id())
     try:
         with pytest.raises(ParameterError, match=r"'sample_rate'.*nearest"):
             DaqNode(context=ctx, parameter_overrides=[Parameter("sample_rate", value=1000.0)])

@@ -18,7 +18,7 @@ from std_msgs.msg import Header
 import pytest
 
 from hexapod_ros.io.config import config_dir
-from hexapod_ros.core.geometry import load_hexapod
+from hexapod_ros.io.hexapod_file import load_hexapod
 from hexapod_ros.core.kinematics import Datum, inverse_kinematics
 from hexapod_ros.core.twin import TwinModel
 from hexapod_ros.hardware import fake_timeline
@@ -28,6 +28,7 @@ from hexapod_ros.hardware.twin_source import TruthFedTwin
 from hexapod_ros.io.ati_cal import load_loadcell_config
 from hexapod_ros.io.setup import load_setup
 from helpers import wait_for
+from dds_domain import domain_id
 
 TM_RATE = 1.0 / servo_period_s(1000)  # 1024 Hz: the fake controller's servo rate at TM 1000
 FS = 2000.0
@@ -214,12 +215,10 @@ def test_truth_stopped_holds_and_no_truth_is_rest(rig):
 
 
 # ------------------------------------------------------------------------------------------ the daq node on DDS
+@pytest.mark.usefixtures("ros_domain")
 def test_daq_node_publishes_each_experiments_edge_in_its_sample_clock(rig):
     """The node: the fake counter fed by /fake/trigger_line, paired with the TRIGGER events, on
     /hexapod/trigger_edge (transient local: a late subscriber gets it); an experiment without an edge warns."""
-    import os
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    os.environ.setdefault("ROS_DOMAIN_ID", "73")
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
     from hexapod_msgs.msg import ExperimentEvent, TriggerEdge
@@ -231,7 +230,7 @@ def test_daq_node_publishes_each_experiments_edge_in_its_sample_clock(rig):
     from hexapod_ros.nodes.daq import DaqNode
 
     ctx = rclpy.context.Context()
-    rclpy.init(context=ctx)
+    rclpy.init(context=ctx, domain_id=domain_id())
     fake = FakeDaqBackend(rig[2])
     daq = DaqNode(backend=fake, context=ctx, parameter_overrides=[
         Parameter("sample_rate", value=FS), Parameter("block_size", value=BLOCK),

@@ -5,7 +5,6 @@ import os
 import threading
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-os.environ.setdefault("ROS_DOMAIN_ID", "66")
 
 import numpy as np  # noqa: E402
 import rclpy  # noqa: E402
@@ -32,9 +31,9 @@ def P(**kw):
     return [Parameter(k, value=v) for k, v in kw.items()]
 
 
-def test_a_surge_move_through_the_fake_graph_reads_m_times_a():
+def test_a_surge_move_through_the_fake_graph_reads_m_times_a(ros_domain):
     ctx = rclpy.context.Context()
-    rclpy.init(context=ctx)
+    rclpy.init(context=ctx, domain_id=ros_domain.id)
     nodes = []
     try:
         nodes.append(GalilBridgeNode(context=ctx, parameter_overrides=P(

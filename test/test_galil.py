@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-from hexapod_ros.core.geometry import load_hexapod
+from hexapod_ros.io.hexapod_file import load_hexapod
 from hexapod_ros.hardware.fake_galil import FakeGalil
 from hexapod_ros.hardware.galil import (CONTOUR_BUFFER, ContourStreamer, CountScale, GalilClient, GalilError,
                                         GalilLimitError, StreamAborted, TrajectoryRejected)

@@ -6,7 +6,6 @@ import threading
 import time
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-DOMAIN = 83  # this file's own DDS domain, whatever the environment says
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
@@ -25,6 +24,9 @@ from hexapod_ros.nodes.common import latched_qos, stamp_at, stream_qos  # noqa: 
 from hexapod_ros.nodes.galil_bridge import GalilBridgeNode  # noqa: E402
 from hexapod_ros.nodes.planner import PlannerNode  # noqa: E402
 from helpers import wait_for  # noqa: E402
+from dds_domain import domain_id  # noqa: E402
+
+pytestmark = pytest.mark.usefixtures("ros_domain")  # every test here: DDS on this module's own domain
 
 
 
@@ -50,7 +52,7 @@ def rogue(rig, tid, L, rate=1000.0, delay=0.3, digest=None):
 class Rig:
     def __init__(self, with_planner=True, homed=True):
         self.ctx = rclpy.context.Context()
-        rclpy.init(context=self.ctx, domain_id=DOMAIN)
+        rclpy.init(context=self.ctx, domain_id=domain_id())
         self.bridge = GalilBridgeNode(context=self.ctx, parameter_overrides=bridge_parameters(homed))
         self.nodes = [self.bridge]
         if with_planner:

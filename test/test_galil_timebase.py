@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from hexapod_ros.app.bridge.gate import ACTUATORS, Gate, Request
-from hexapod_ros.core.geometry import load_hexapod
+from hexapod_ros.io.hexapod_file import load_hexapod
 from hexapod_ros.hardware.fake_galil import FakeGalil
 from hexapod_ros.hardware.galil import ContourStreamer, CountScale, GalilClient, GalilError, resample
 from hexapod_ros.hardware.galil_protection import Protection
@@ -141,7 +141,7 @@ def test_protection_counts_true_samples():
     assert p.true_segment_s(1000.0) == pytest.approx(2 * T_TRUE, rel=1e-12)
 
 
-def test_the_fake_node_publishes_truth_and_trigger_edges_on_the_servo_clock():
+def test_the_fake_node_publishes_truth_and_trigger_edges_on_the_servo_clock(ros_domain):
     """nodes/fake_galil.py in this process (its own rclpy context, DDS on localhost): /fake/actuator_truth indexed
     by servo sample (consecutive first_index, rate 1024 Hz, stamps = the samples' CLOCK_MONOTONIC times) and each
     rising edge of output 1 on /fake/trigger_line with the servo sample the fake recorded, never a host time."""
@@ -155,7 +155,7 @@ def test_the_fake_node_publishes_truth_and_trigger_edges_on_the_servo_clock():
     from hexapod_ros.nodes.fake_galil import FakeGalilNode
 
     ctx = rclpy.context.Context()
-    rclpy.init(context=ctx)
+    rclpy.init(context=ctx, domain_id=ros_domain.id)
     node = FakeGalilNode(context=ctx, parameter_overrides=[Parameter("realtime_priority", value=0),
                                                            Parameter("truth_period_s", value=0.02)])
     sub = rclpy.create_node("timebase_listener", context=ctx)

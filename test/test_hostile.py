@@ -2,12 +2,11 @@
 that do not line up, bad node parameters. Each test failed before its fix (see the review's report).
 
 ROS-free except the last two: node parameters run the real node processes (``python -m hexapod_ros.nodes.X
---ros-args -p ...``, domain 97, localhost) and the recorder test publishes on real DDS (domain 97).
+--ros-args -p ...``, on the module's own domain, localhost) and the recorder test publishes on real DDS (the same).
 """
 from __future__ import annotations
 
 import json
-import os
 import random
 import shutil
 import signal
@@ -29,7 +28,6 @@ from hexapod_ros.io import bags
 from hexapod_ros.io.setup import load_setup
 
 ROOT = Path(__file__).resolve().parents[1]
-DOMAIN = 97
 
 
 # ------------------------------------------------------------------------------------------- a recorded campaign
@@ -301,12 +299,12 @@ NODE_CASES = [
 ]
 
 
-def test_bad_node_parameters_exit_2_with_one_line(tmp_path):
+def test_bad_node_parameters_exit_2_with_one_line(tmp_path, ros_domain):
     """The nodes as processes, all at once: exit 2, a line naming the parameter, no traceback (before: the
     recorder took a NaN chunk period and died of an OverflowError on an infinite diagnostics period (the DAQ,
     which took a block of 10^8 samples, is checked the same way), the planner a 10^15 Hz rate, the sysid node ran on without its bag, the replay
     played a NaN rate as fast as possible)."""
-    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    env = ros_domain.env()
     procs = []
     for k, (node, params, needle) in enumerate(NODE_CASES):
         args = [sys.executable, "-m", f"hexapod_ros.nodes.{node}", "--ros-args"]
@@ -331,7 +329,7 @@ def test_bad_node_parameters_exit_2_with_one_line(tmp_path):
 
 
 # ------------------------------------------------------------------------------------------- the recorder
-def test_recorder_reports_a_wrong_typed_contract_topic_and_malformed_blocks(tmp_path):
+def test_recorder_reports_a_wrong_typed_contract_topic_and_malformed_blocks(tmp_path, ros_domain):
     """/hexapod/setpoint published as std_msgs/String and a /loadcell/wrench block of 6N+1 values: before, the
     first was only logged (diagnostics OK, the runner went on recording a bag without setpoints) and the second was
     not counted. Now /diagnostics says ERROR with refused:/hexapod/setpoint and malformed:/loadcell/wrench = 1; the
@@ -344,12 +342,12 @@ def test_recorder_reports_a_wrong_typed_contract_topic_and_malformed_blocks(tmp_
 
     from hexapod_ros.nodes.common import make_sample_block, stamp_at, stream_qos
     bag = tmp_path / "bag"
-    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    env = ros_domain.env()
     proc = subprocess.Popen([sys.executable, "-m", "hexapod_ros.nodes.recorder", "--ros-args", "-p", f"bag:={bag}",
                              "-p", "discovery_period_s:=0.05", "-p", "diagnostics_period_s:=0.2"],
                             cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     ctx = rclpy.context.Context()
-    rclpy.init(context=ctx, domain_id=DOMAIN)
+    rclpy.init(context=ctx, domain_id=ros_domain.id)
     node = rclpy.create_node("hostile_publisher", context=ctx)
     diags = []
     node.create_subscription(DiagnosticArray, "/diagnostics",

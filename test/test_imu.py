@@ -1,6 +1,6 @@
 """The platform IMU: rigid-body kinematics (forward and inverse), the fake fed by the controller's truth, the node.
 
-Mostly ROS-free; one short DDS test of the node (private Context, domain from the environment, 74 by default).
+Mostly ROS-free; one short DDS test of the node (private Context, the module's own domain: the ros_domain fixture).
 Reference values are computed by hand here (elementary rotations, closed-form sinusoid derivatives), not by the
 code under test.
 """
@@ -14,14 +14,13 @@ import time
 
 # DDS stays on this machine even when this file is run without scripts/env.sh.
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-os.environ.setdefault("ROS_DOMAIN_ID", "74")
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 from hexapod_ros.io.config import ConfigError, config_dir  # noqa: E402
 from hexapod_ros.core.dynamics import GRAVITY  # noqa: E402
-from hexapod_ros.core.geometry import load_hexapod  # noqa: E402
+from hexapod_ros.io.hexapod_file import load_hexapod  # noqa: E402
 from hexapod_ros.core.imu_kinematics import (datum_acceleration_from_imu, datum_acceleration_spectrum,  # noqa: E402
                                              imu_readings)
 from hexapod_ros.core.kinematics import (Datum, angular_acceleration, inverse_kinematics, pose_matrix,  # noqa: E402
@@ -357,7 +356,7 @@ def test_setup_key_imu_in_platform():
 
 
 # --------------------------------------------------------------------------------------------------- the node
-def test_node_publishes_imu_at_its_rate_in_its_frame(hexapod, tmp_path):
+def test_node_publishes_imu_at_its_rate_in_its_frame(hexapod, tmp_path, ros_domain):
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
@@ -373,7 +372,7 @@ def test_node_publishes_imu_at_its_rate_in_its_frame(hexapod, tmp_path):
     no_imu = tmp_path / "no_imu.yaml"
     no_imu.write_text((config_dir() / "setup_dry_cylinder.yaml").read_text().replace("imu_in_platform:", "#"))
     ctx = rclpy.context.Context()
-    rclpy.init(context=ctx)
+    rclpy.init(context=ctx, domain_id=ros_domain.id)
     try:
         with pytest.raises(ParameterError, match="has no imu_in_platform"):
             ImuNode(context=ctx, parameter_overrides=[Parameter("setup_file", value=str(no_imu))])

@@ -23,14 +23,14 @@ def short_design(tmp_path_factory):
     return out / "design.json"
 
 
-def test_dry_siso_campaign_through_the_live_graph_recovers_the_mass(short_design, tmp_path, monkeypatch):
+def test_dry_siso_campaign_through_the_live_graph_recovers_the_mass(short_design, tmp_path, monkeypatch, ros_domain):
     """With a CPU hog beside the graph (Part H): every experiment's trigger edge is located in the DAQ's sample clock
     at the true edge (within one DAQ sample), the measured input gives the mass, the diagnosis sees no jitter."""
     from hexapod_ros.cli.run import main as run
     from hexapod_ros.app.diagnosis import diagnose_bag
-    from hexapod_ros.app.identification import identify_bag
+    from hexapod_ros.app.sysid_job import identify_bag
     from hexapod_ros.io.bags import END, START, TRIGGER, WRENCH_TOPIC, read_bag
-    monkeypatch.setenv("ROS_DOMAIN_ID", "67")
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(ros_domain.domain(0)))  # the run and its subprocesses
     bag, ident = tmp_path / "live.bag", tmp_path / "id"
     truth = FakeRigTruth()
     try:
@@ -65,7 +65,8 @@ def test_dry_siso_campaign_through_the_live_graph_recovers_the_mass(short_design
     assert "trigger_jitter" not in names, names
 
 
-def test_the_runner_node_and_the_recorder_node_run_a_campaign_by_service(short_design, tmp_path, monkeypatch):
+def test_the_runner_node_and_the_recorder_node_run_a_campaign_by_service(short_design, tmp_path, monkeypatch,
+                                                                          ros_domain):
     """In the tank's arrangement: every node its own process (fakes, recorder), the runner node started by ~/run."""
     import signal
     import subprocess
@@ -80,17 +81,17 @@ def test_the_runner_node_and_the_recorder_node_run_a_campaign_by_service(short_d
     from std_srvs.srv import Trigger
 
     from hexapod_ros.cli.run import spawn_fake_nodes, stop_processes
-    from hexapod_ros.app.identification import identify_bag
+    from hexapod_ros.app.sysid_job import identify_bag
     from hexapod_ros.nodes.common import stream_qos
     from hexapod_ros.nodes.runner import RunnerNode
-    monkeypatch.setenv("ROS_DOMAIN_ID", "69")
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(ros_domain.domain(1)))  # the fake nodes and the recorder
     bag = tmp_path / "node.bag"
     procs = spawn_fake_nodes(str(config_dir() / "setup_dry_cylinder.yaml"), 0.0411, 2e-4, tmp_path / "nodes.log")
     procs.append(subprocess.Popen([sys.executable, "-m", "hexapod_ros.nodes.recorder", "--ros-args", "-p",
                                    f"bag:={bag}", "-p", "topics:=[/loadcell/saturation]"],
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
     ctx = rclpy.context.Context()
-    rclpy.init(context=ctx)
+    rclpy.init(context=ctx, domain_id=ros_domain.domain(1))
     runner = None
     try:
         runner = RunnerNode(context=ctx, parameter_overrides=[Parameter("design", value=str(short_design)),
@@ -132,12 +133,12 @@ def test_the_runner_node_and_the_recorder_node_run_a_campaign_by_service(short_d
     assert abs(m.mean() - 16.67) < 0.03 * 16.67, m
 
 
-def test_a_tracked_campaign_records_the_camera_and_reports_it(short_design, tmp_path, monkeypatch):
+def test_a_tracked_campaign_records_the_camera_and_reports_it(short_design, tmp_path, monkeypatch, ros_domain):
     """hexapod-run --fake --track: the camera tracker on the synthetic camera runs beside the campaign, the recorder
     keeps its poses, and the report compares them with the command (the fake platform moves 41.1 ms late)."""
     from hexapod_ros.cli.run import main as run
     from hexapod_ros.io.bags import read_bag
-    monkeypatch.setenv("ROS_DOMAIN_ID", "72")
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(ros_domain.domain(2)))  # the run and its subprocesses
     bag = tmp_path / "tracked.bag"
     assert run([str(short_design), "--bag", str(bag), "--fake", "--track", "--experiments", "0", "--quiet"]) == 0
     rec = read_bag(bag)

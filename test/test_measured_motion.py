@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from hexapod_ros.app.bridge.measured_motion import MeasuredMotion
-from hexapod_ros.core.geometry import load_hexapod
+from hexapod_ros.io.hexapod_file import load_hexapod
 from hexapod_ros.core.kinematics import Datum, inverse_kinematics
 from hexapod_ros.hardware.fake_galil import FakeGalil
 from hexapod_ros.hardware.galil import ContourStreamer, GalilClient

@@ -9,7 +9,6 @@ import time
 
 # DDS stays on this machine even when this file is run without scripts/env.sh.
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-os.environ.setdefault("ROS_DOMAIN_ID", "42")
 
 import pytest  # noqa: E402
 
@@ -108,12 +107,12 @@ def _sample_block():
     return m
 
 
-def test_publish_subscribe_round_trip():
+def test_publish_subscribe_round_trip(ros_domain):
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy
 
     ctx = rclpy.context.Context()
-    rclpy.init(context=ctx)
+    rclpy.init(context=ctx, domain_id=ros_domain.id)
     try:
         node = rclpy.create_node("test_msgs_round_trip_%d" % os.getpid(), context=ctx)
         topic = "/test_msgs/round_trip_%d" % os.getpid()

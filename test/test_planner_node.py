@@ -12,7 +12,6 @@ import time
 
 # DDS stays on this machine even when this file is run without scripts/env.sh.
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-os.environ.setdefault("ROS_DOMAIN_ID", "61")
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
@@ -24,13 +23,16 @@ from rclpy.executors import MultiThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 
-from hexapod_ros.core.geometry import load_hexapod  # noqa: E402
+from hexapod_ros.io.hexapod_file import load_hexapod  # noqa: E402
 from hexapod_ros.core.kinematics import Datum, inverse_kinematics  # noqa: E402
 from hexapod_ros.core.motion import minimum_jerk  # noqa: E402
 from hexapod_ros.nodes.common import (ParameterError, latched_qos, make_sample_block, stamp_at,  # noqa: E402
                                       stream_qos)
 from hexapod_ros.nodes.planner import PlannerNode  # noqa: E402
 from helpers import wait_for  # noqa: E402
+from dds_domain import domain_id  # noqa: E402
+
+pytestmark = pytest.mark.usefixtures("ros_domain")  # every test here: DDS on this module's own domain
 
 CHANNELS = ["x", "y", "z", "roll", "pitch", "yaw"]
 UNITS = ["m", "m", "m", "rad", "rad", "rad"]
@@ -56,7 +58,7 @@ class Rig:
                 "diagnostics_period_s": 0.1}
         base.update(params)
         self.ctx = rclpy.context.Context()
-        rclpy.init(context=self.ctx)
+        rclpy.init(context=self.ctx, domain_id=domain_id())
         self.planner = PlannerNode(context=self.ctx,
                                    parameter_overrides=[Parameter(k, value=v) for k, v in base.items()])
         self.client = rclpy.create_node("planner_test_client", context=self.ctx)
@@ -463,7 +465,7 @@ def test_paced_setpoints_are_published_when_due(rig_factory):
 ], ids=["negative-rate", "slow-rate", "int-rate", "block", "delay", "diag", "config", "setup"])
 def test_invalid_parameters_raise_at_construction(params, words):
     ctx = rclpy.context.Context()
-    rclpy.init(context=ctx)
+    rclpy.init(context=ctx, domain_id=domain_id())
     try:
         with pytest.raises(ParameterError) as info:
             PlannerNode(context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
@@ -479,7 +481,7 @@ def test_setup_file_sets_datum_and_payload(tmp_path):
     path = tmp_path / "setup.yaml"
     path.write_text(default_setup_text(load_hexapod().platform_home_z))
     ctx = rclpy.context.Context()
-    rclpy.init(context=ctx)
+    rclpy.init(context=ctx, domain_id=domain_id())
     try:
         node = PlannerNode(context=ctx, parameter_overrides=[Parameter("setup_file", value=str(path)),
                                                              Parameter("use_clearance", value=False)])
@@ -505,7 +507,7 @@ def test_main_spins_until_shutdown():
         main(["--ros-args", "-p", "use_clearance:=false", "-r", "__node:=planner_main_test"])), daemon=True)
     th.start()
     ctx = rclpy.context.Context()  # a private client sees the node come up over DDS
-    rclpy.init(context=ctx)
+    rclpy.init(context=ctx, domain_id=domain_id())
     try:
         probe = rclpy.create_node("planner_main_probe", context=ctx)
         assert probe.create_client(PlanMotion, "/planner_main_test/plan").wait_for_service(timeout_sec=30.0)
@@ -524,7 +526,7 @@ def test_setup_file_with_another_platform_home_is_refused(tmp_path):
     path = tmp_path / "setup_wrong_home.yaml"
     path.write_text(default_setup_text(load_hexapod().platform_home_z - 0.1))
     ctx = rclpy.context.Context()
-    rclpy.init(context=ctx)
+    rclpy.init(context=ctx, domain_id=domain_id())
     try:
         with pytest.raises(ParameterError, match=r"parameter 'setup_file': .*platform_home_in_base"):
             PlannerNode(context=ctx, parameter_overrides=[Parameter("setup_file", value=str(path)),

@@ -11,7 +11,6 @@ import time
 from pathlib import Path
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-os.environ.setdefault("ROS_DOMAIN_ID", "64")
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
@@ -32,6 +31,7 @@ from hexapod_ros.nodes.common import ParameterError, latched_qos, make_sample_bl
 from hexapod_ros.nodes.recorder import RecorderNode  # noqa: E402
 from hexapod_ros.nodes.replay import ReplayNode  # noqa: E402
 from helpers import wait_for as _wait_for  # noqa: E402
+from dds_domain import domain_id, ros_env  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 EXTRA = "/extra/wrench"
@@ -133,11 +133,11 @@ def check_bag(path, counts, sp_data=None, wr=None):
 
 # ----------------------------------------------------------------------------------------------- in-process
 @pytest.fixture(scope="module")
-def recorded(tmp_path_factory):
+def recorded(tmp_path_factory, ros_domain):
     """Record the campaign with a RecorderNode in this process, stopped through ~/stop."""
     bag = tmp_path_factory.mktemp("rec") / "campaign"
     ctx = rclpy.context.Context()
-    rclpy.init(context=ctx)
+    rclpy.init(context=ctx, domain_id=domain_id())
     pubs = Campaign(ctx)                  # the setup is published before the recorder exists (latched)
     params = {"bag": str(bag), "topics": [EXTRA], "discovery_period_s": 0.05, "diagnostics_period_s": 0.1}
     recorder = RecorderNode(context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
@@ -200,9 +200,10 @@ def test_diagnostics_report_counts_bytes_and_no_drops(recorded):
     assert int(last["messages_written"]) == sum(recorded["counts"].values())
 
 
+@pytest.mark.usefixtures("ros_domain")
 def test_recorder_refuses_an_existing_bag(tmp_path):
     ctx = rclpy.context.Context()
-    rclpy.init(context=ctx)
+    rclpy.init(context=ctx, domain_id=domain_id())
     try:
         with pytest.raises(ParameterError, match="exists already"):
             RecorderNode(context=ctx, parameter_overrides=[Parameter("bag", value=str(tmp_path))])
@@ -221,14 +222,15 @@ def _diag_values(diags, bag):
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+@pytest.mark.usefixtures("ros_domain")
 def test_recorder_process_finalises_the_bag_on_a_signal(tmp_path, sig):
     bag = tmp_path / "sig"
     proc = subprocess.Popen([sys.executable, "-m", "hexapod_ros.nodes.recorder", "--ros-args", "-p", f"bag:={bag}",
                              "-p", f"topics:=[{EXTRA}]", "-p", "discovery_period_s:=0.05",
-                             "-p", "diagnostics_period_s:=0.1"], cwd=ROOT, stdout=subprocess.PIPE,
+                             "-p", "diagnostics_period_s:=0.1"], cwd=ROOT, env=ros_env(), stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
     ctx = rclpy.context.Context()
-    rclpy.init(context=ctx)
+    rclpy.init(context=ctx, domain_id=domain_id())
     pubs = Campaign(ctx)
     diags = []
     pubs.node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 10)
@@ -281,7 +283,7 @@ def _stored(bag):
 class Receiver:
     def __init__(self, topics):
         self.ctx = rclpy.context.Context()
-        rclpy.init(context=self.ctx)
+        rclpy.init(context=self.ctx, domain_id=domain_id())
         self.node = rclpy.create_node("replay_receiver", context=self.ctx)
         self.got = {t: [] for t in topics}
         self.times = {t: [] for t in topics}
@@ -315,7 +317,8 @@ def test_replay_cli_publishes_the_bag_back_byte_for_byte(recorded):
     rx = Receiver(list(stored))
     try:
         proc = subprocess.run([sys.executable, "-m", "hexapod_ros.cli.replay", str(recorded["bag"]), "--rate", "0",
-                               "--wait-subscribers", "20"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+                               "--wait-subscribers", "20"], cwd=ROOT, env=ros_env(), capture_output=True, text=True,
+                              timeout=60)
         assert proc.returncode == 0, proc.stderr
         assert f"published {sum(recorded['counts'].values())} messages" in proc.stderr
         assert wait_for(lambda: all(len(rx.got[t]) >= len(v) for t, v in stored.items()), 10.0)
@@ -327,6 +330,7 @@ def test_replay_cli_publishes_the_bag_back_byte_for_byte(recorded):
         rx.close()
 
 
+@pytest.mark.usefixtures("ros_domain")
 def test_replay_keeps_the_recorded_spacing_divided_by_the_rate(tmp_path):
     bag = tmp_path / "timed"
     t0 = 1_700_000_000_000_000_000
@@ -334,7 +338,7 @@ def test_replay_keeps_the_recorded_spacing_divided_by_the_rate(tmp_path):
         w.write_blocks(WRENCH_TOPIC, t0, RATE, WRENCH_CHANNELS, WRENCH_UNITS, WRENCH_FRAME, np.zeros((1600, 6)))
     rx = Receiver([WRENCH_TOPIC])
     ctx = rclpy.context.Context()
-    rclpy.init(context=ctx)
+    rclpy.init(context=ctx, domain_id=domain_id())
     params = {"bag": str(bag), "rate": 2.0, "wait_subscribers_s": 10.0, "topics": [WRENCH_TOPIC]}
     node = ReplayNode(context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
     try:

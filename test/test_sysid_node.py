@@ -5,8 +5,6 @@ import os
 import threading
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-os.environ.setdefault("ROS_DOMAIN_ID", "62")
-DOMAIN = 62
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
@@ -25,6 +23,9 @@ from hexapod_ros.io.setup import load_setup  # noqa: E402
 from hexapod_ros.nodes.common import latched_qos  # noqa: E402
 from hexapod_ros.nodes.sysid import SysidNode  # noqa: E402
 from helpers import wait_for  # noqa: E402
+from dds_domain import domain_id  # noqa: E402
+
+pytestmark = pytest.mark.usefixtures("ros_domain")  # every test here: DDS on this module's own domain
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +46,7 @@ class Rig:
     def __init__(self, **params):
         self.ctx = rclpy.context.Context()
         # its own domain, whatever the environment says: a replay must not meet another graph's streams
-        rclpy.init(context=self.ctx, domain_id=DOMAIN)
+        rclpy.init(context=self.ctx, domain_id=domain_id())
         params.setdefault("diagnostics_period_s", 0.1)
         self.node = SysidNode(context=self.ctx, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
         self.client = rclpy.create_node("sysid_test_client", context=self.ctx)
