@@ -119,3 +119,7 @@ QOS = {
     TRUTH_TOPIC: STREAM,
     TRIGGER_LINE_TOPIC: EVENTS,
 }
+
+#: the camera tracker's platform pose in base (``~/platform_pose`` of the node ``camera_tracker``), a SampleBlock of
+#: the setpoint channels, one sample per frame with a pose; recorded with ``hexapod-run --track``
+TRACKED_POSE_TOPIC = "/camera_tracker/platform_pose"
