@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hexapod_ros import contract as C
 from hexapod_ros.io import bags as B
 
 
@@ -26,7 +27,7 @@ def campaign(rng, n_exp: int, seconds: float, rate: float):
     for e in range(n_exp):
         design = {"experiment": e, "realization": e // 6, "sample_rate": rate, "period_samples": 20000,
                   "periods": 10, "ramp_in_s": 1.0, "ramp_out_s": 1.0, "excited_lines": list(range(8, 48)),
-                  "dofs": list(B.SETPOINT_CHANNELS)}
+                  "dofs": list(C.SETPOINT_CHANNELS)}
         yield e, design, rng.standard_normal((n, 6)), rng.standard_normal((n, 6))
 
 
@@ -39,15 +40,15 @@ def write(path: Path, n_exp: int, seconds: float, rate: float, block: int, seed:
         w.write_setup("gravity: 9.80665\n", t)
         for e, design, sp, wr in campaign(rng, n_exp, seconds, rate):
             eid = f"exp{e:02d}"
-            w.write_event(t + B._NS, eid, B.START, json.dumps(design))
+            w.write_event(t + B._NS, eid, C.START, json.dumps(design))
             trig = t + 2 * B._NS
-            w.write_event(trig, eid, B.TRIGGER)
-            sp_i = w.write_blocks(B.SETPOINT_TOPIC, trig, rate, B.SETPOINT_CHANNELS, B.SETPOINT_UNITS,
-                                  B.SETPOINT_FRAME, sp, first_index0=sp_i, block_size=block)
-            wr_i = w.write_blocks(B.WRENCH_TOPIC, trig, rate, B.WRENCH_CHANNELS, B.WRENCH_UNITS, B.WRENCH_FRAME,
+            w.write_event(trig, eid, C.TRIGGER)
+            sp_i = w.write_blocks(C.SETPOINT_TOPIC, trig, rate, C.SETPOINT_CHANNELS, C.SETPOINT_UNITS,
+                                  C.SETPOINT_FRAME, sp, first_index0=sp_i, block_size=block)
+            wr_i = w.write_blocks(C.WRENCH_TOPIC, trig, rate, C.WRENCH_CHANNELS, C.WRENCH_UNITS, C.WRENCH_FRAME,
                                   wr, first_index0=wr_i, block_size=block)
             t = trig + int(round(sp.shape[0] * B._NS / rate))
-            w.write_event(t, eid, B.END)
+            w.write_event(t, eid, C.END)
             w.flush()
             truth.append((sp, wr))
     return truth

@@ -37,8 +37,8 @@ os.environ.setdefault("ROS_DOMAIN_ID", "81")
 import numpy as np  # noqa: E402
 
 from hexapod_ros.io.config import config_dir  # noqa: E402
-from hexapod_ros.io.bags import (TRIGGER_EDGE_TOPIC, TRIGGER_EDGE_TYPE, WRENCH_TOPIC, open_reader,  # noqa: E402
-                                 typestore)
+from hexapod_ros.io.bags import open_reader, typestore  # noqa: E402
+from hexapod_ros.contract import TRIGGER_EDGE_TOPIC, TRIGGER_EDGE_TYPE, WRENCH_TOPIC  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "test"))
 from helpers import CpuHog, FakeRigTruth  # noqa: E402

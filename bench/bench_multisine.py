@@ -19,7 +19,7 @@ import numpy as np
 from hexapod_ros.core.multisine import (MultisineSpec, excited_lines, experiment_phases, optimise_phases,
                                         random_phases, realization_crest_factors, relative_amplitudes,
                                         schroeder_phases)
-from hexapod_ros.core.geometry import DOFS
+from hexapod_ros.contract import DOFS
 
 
 def main(argv=None) -> int:

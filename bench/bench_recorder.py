@@ -40,8 +40,8 @@ from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from hexapod_msgs.msg import SampleBlock  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 
-from hexapod_ros.io.bags import (SETPOINT_TOPIC, WRENCH_CHANNELS, WRENCH_FRAME, WRENCH_TOPIC,  # noqa: E402
-                                 WRENCH_UNITS, read_bag)
+from hexapod_ros.io.bags import read_bag  # noqa: E402
+from hexapod_ros.contract import SETPOINT_TOPIC, WRENCH_CHANNELS, WRENCH_FRAME, WRENCH_TOPIC, WRENCH_UNITS  # noqa: E402
 from hexapod_ros.nodes.common import make_sample_block, stamp_at, stream_qos  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -13,7 +13,7 @@ from rclpy.executors import SingleThreadedExecutor
 
 from dds_domain import domain_id
 
-from hexapod_ros.hardware.fake_timeline import TRIGGER_LINE_TOPIC
+from hexapod_ros.contract import TRIGGER_LINE_TOPIC
 from hexapod_ros.nodes.common import stream_qos
 
 

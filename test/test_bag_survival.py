@@ -26,8 +26,9 @@ from hexapod_msgs.msg import SampleBlock
 from rclpy.executors import SingleThreadedExecutor
 
 from hexapod_ros.cli import bag as bag_cli
-from hexapod_ros.io.bags import (EVENT_TOPIC, SETUP_TOPIC, START, WRENCH_CHANNELS, WRENCH_FRAME, WRENCH_TOPIC,
-                                 WRENCH_UNITS, BagError, BagWriter, read_bag, scan_mcap)
+from hexapod_ros.io.bags import BagError, BagWriter, read_bag, scan_mcap
+from hexapod_ros.contract import (EVENT_TOPIC, SETUP_TOPIC, START, WRENCH_CHANNELS, WRENCH_FRAME, WRENCH_TOPIC,
+                                  WRENCH_UNITS)
 from hexapod_ros.nodes.common import make_sample_block, stamp_at, stream_qos
 from helpers import wait_for
 

@@ -4,6 +4,7 @@ import json
 import numpy as np
 import pytest
 
+from hexapod_ros import contract as C
 from hexapod_ros.io import bags as B
 from hexapod_ros.io.bags.recording import _TOPIC_TYPES
 
@@ -27,13 +28,13 @@ def write_campaign(path, rng, *, n_exp=2, drop_wrench_block=None, designs=None, 
         for e in range(n_exp):
             d = design(e) if designs is None else designs[e]
             eid = f"exp{e}"
-            w.write_event(t + 10_000_000, eid, B.START, d if isinstance(d, (dict, str)) else json.dumps(d))
+            w.write_event(t + 10_000_000, eid, C.START, d if isinstance(d, (dict, str)) else json.dumps(d))
             trig = t + 50_000_000
-            w.write_event(trig, eid, B.TRIGGER)
+            w.write_event(trig, eid, C.TRIGGER)
             n_sp = 600
             sp = rng.standard_normal((n_sp, 6))
-            sp_i = w.write_blocks(B.SETPOINT_TOPIC, trig, SP_RATE, B.SETPOINT_CHANNELS, B.SETPOINT_UNITS,
-                                  B.SETPOINT_FRAME, sp, first_index0=sp_i, block_size=64)
+            sp_i = w.write_blocks(C.SETPOINT_TOPIC, trig, SP_RATE, C.SETPOINT_CHANNELS, C.SETPOINT_UNITS,
+                                  C.SETPOINT_FRAME, sp, first_index0=sp_i, block_size=64)
             end = trig + round((n_sp - 1) * B._NS / SP_RATE) + 1_000_000
             # wrench from 40 ms before the trigger to 40 ms after the end, 37 samples a block
             w0 = trig - 40_000_000
@@ -41,15 +42,15 @@ def write_campaign(path, rng, *, n_exp=2, drop_wrench_block=None, designs=None, 
             wr = rng.standard_normal((n_wr, 6))
             if drop_wrench_block is None or "wrench" in skip:
                 if "wrench" not in skip:
-                    wr_i = w.write_blocks(B.WRENCH_TOPIC, w0, WR_RATE, B.WRENCH_CHANNELS, B.WRENCH_UNITS,
-                                          B.WRENCH_FRAME, wr, first_index0=wr_i, block_size=37)
+                    wr_i = w.write_blocks(C.WRENCH_TOPIC, w0, WR_RATE, C.WRENCH_CHANNELS, C.WRENCH_UNITS,
+                                          C.WRENCH_FRAME, wr, first_index0=wr_i, block_size=37)
             else:
                 for k, a in enumerate(range(0, n_wr, 37)):
                     if (e, k) != drop_wrench_block:
-                        w.write_block(B.WRENCH_TOPIC, w0 + round(a * B._NS / WR_RATE), WR_RATE, B.WRENCH_CHANNELS,
-                                      B.WRENCH_UNITS, B.WRENCH_FRAME, wr_i + a, wr[a:a + 37])
+                        w.write_block(C.WRENCH_TOPIC, w0 + round(a * B._NS / WR_RATE), WR_RATE, C.WRENCH_CHANNELS,
+                                      C.WRENCH_UNITS, C.WRENCH_FRAME, wr_i + a, wr[a:a + 37])
                 wr_i += n_wr
-            w.write_event(end, eid, B.ABORT if e in abort else B.END)
+            w.write_event(end, eid, C.ABORT if e in abort else C.END)
             truth.append({"sp": sp, "wr": wr, "w0": w0, "trig": trig, "end": end})
             t = end + 200_000_000
     return truth
@@ -75,13 +76,13 @@ def test_codec_matches_rosbags_on_random_messages():
         stamp = int(rng.integers(-2**60, 2**60))
         d = rng.standard_normal((n, c))
         sec, ns = divmod(stamp, B._NS)
-        m = T[B.SAMPLE_BLOCK_TYPE](header=T["std_msgs/msg/Header"](
+        m = T[C.SAMPLE_BLOCK_TYPE](header=T["std_msgs/msg/Header"](
             stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=ns), frame_id=fr), sample_rate=rate,
             channels=list(ch), units=list(un), first_index=fi, data=d.ravel())
-        ref = bytes(ts.serialize_cdr(m, B.SAMPLE_BLOCK_TYPE))
+        ref = bytes(ts.serialize_cdr(m, C.SAMPLE_BLOCK_TYPE))
         assert B.encode_sample_block(stamp, fr, rate, ch, un, fi, d) == ref
         got = B.decode_sample_block(ref)
-        back = ts.deserialize_cdr(ref, B.SAMPLE_BLOCK_TYPE)
+        back = ts.deserialize_cdr(ref, C.SAMPLE_BLOCK_TYPE)
         assert got["stamp_ns"] == back.header.stamp.sec * B._NS + back.header.stamp.nanosec == stamp
         assert got["frame_id"] == back.header.frame_id and got["sample_rate"] == back.sample_rate
         assert got["channels"] == tuple(back.channels) and got["units"] == tuple(back.units)
@@ -94,15 +95,15 @@ def test_codec_matches_rosbags_on_random_messages():
 def check_campaign(rec, exps, truth):
     assert rec.setup_text == "gravity: 9.80665\n"
     assert not rec.warnings, rec.warnings
-    sp, wr = rec.streams[B.SETPOINT_TOPIC], rec.streams[B.WRENCH_TOPIC]
-    assert sp.channels == B.SETPOINT_CHANNELS and sp.units == B.SETPOINT_UNITS and sp.frame_id == "base"
-    assert wr.channels == B.WRENCH_CHANNELS and wr.units == B.WRENCH_UNITS and wr.frame_id == "load_cell"
+    sp, wr = rec.streams[C.SETPOINT_TOPIC], rec.streams[C.WRENCH_TOPIC]
+    assert sp.channels == C.SETPOINT_CHANNELS and sp.units == C.SETPOINT_UNITS and sp.frame_id == "base"
+    assert wr.channels == C.WRENCH_CHANNELS and wr.units == C.WRENCH_UNITS and wr.frame_id == "load_cell"
     assert sp.sample_rate == SP_RATE and wr.sample_rate == WR_RATE
     assert np.array_equal(sp.data, np.concatenate([x["sp"] for x in truth]))
     assert np.array_equal(wr.data, np.concatenate([x["wr"] for x in truth]))
     assert np.array_equal(sp.index, np.arange(sp.data.shape[0])) and sp.first_index[1] == 64
     assert sp.gaps == [] and wr.gaps == [] and len(sp.pauses) == 1
-    assert [e[2] for e in rec.events] == [B.START, B.TRIGGER, B.END] * 2
+    assert [e[2] for e in rec.events] == [C.START, C.TRIGGER, C.END] * 2
     assert len(exps) == 2
     for e, (x, tr) in enumerate(zip(exps, truth)):
         assert x.experiment_id == f"exp{e}" and x.design == design(e)
@@ -140,20 +141,20 @@ def test_messages_are_in_log_time_order_and_mcap_ros2_decodes_them(campaign):
         times = [m.log_time for _, _, m in make_reader(f).iter_messages(log_time_order=False)]
     assert times == sorted(times)
     topics = [m.channel.topic for m in read_ros2_messages(str(mcap))][:8]
-    assert B.WRENCH_TOPIC in topics and B.SETPOINT_TOPIC in topics      # the streams are interleaved
+    assert C.WRENCH_TOPIC in topics and C.SETPOINT_TOPIC in topics      # the streams are interleaved
     rec = B.read_bag(path)
-    sp = rec.streams[B.SETPOINT_TOPIC]
+    sp = rec.streams[C.SETPOINT_TOPIC]
     seen = 0
-    for m in read_ros2_messages(str(mcap), topics=[B.SETPOINT_TOPIC, B.EVENT_TOPIC]):
+    for m in read_ros2_messages(str(mcap), topics=[C.SETPOINT_TOPIC, C.EVENT_TOPIC]):
         msg = m.ros_msg
-        if m.channel.topic == B.EVENT_TOPIC:
-            if msg.kind == B.START:
+        if m.channel.topic == C.EVENT_TOPIC:
+            if msg.kind == C.START:
                 assert json.loads(msg.design_json)["experiment"] in (0, 1)
             continue
         k = int(np.searchsorted(sp.first_index, msg.first_index))
         assert sp.first_index[k] == msg.first_index
         assert sp.block_stamps_ns[k] == msg.header.stamp.sec * B._NS + msg.header.stamp.nanosec
-        assert tuple(msg.channels) == B.SETPOINT_CHANNELS and msg.header.frame_id == "base"
+        assert tuple(msg.channels) == C.SETPOINT_CHANNELS and msg.header.frame_id == "base"
         a = msg.first_index
         assert np.array_equal(np.asarray(msg.data).reshape(-1, 6), sp.data[a:a + len(msg.data) // 6])
         seen += 1
@@ -163,7 +164,7 @@ def test_messages_are_in_log_time_order_and_mcap_ros2_decodes_them(campaign):
 def test_gap_is_reported_not_filled(tmp_path):
     truth = write_campaign(tmp_path / "gap", np.random.default_rng(2), drop_wrench_block=(1, 3))
     rec = B.read_bag(tmp_path / "gap")
-    wr = rec.streams[B.WRENCH_TOPIC]
+    wr = rec.streams[C.WRENCH_TOPIC]
     n0 = truth[0]["wr"].shape[0]
     assert wr.gaps == [(n0 + 3 * 37, 37)]
     assert wr.data.shape[0] == sum(x["wr"].shape[0] for x in truth) - 37
@@ -232,27 +233,27 @@ def test_bad_design_json_and_aborted_experiment(tmp_path):
     assert any("'exp0' was aborted" in w for w in rec.warnings)
 
 
-def block(w, topic, stamp, fi, data, channels=B.WRENCH_CHANNELS, units=B.WRENCH_UNITS, rate=WR_RATE):
-    w.write_block(topic, stamp, rate, channels, units, B.WRENCH_FRAME, fi, data)
+def block(w, topic, stamp, fi, data, channels=C.WRENCH_CHANNELS, units=C.WRENCH_UNITS, rate=WR_RATE):
+    w.write_block(topic, stamp, rate, channels, units, C.WRENCH_FRAME, fi, data)
 
 
 def minimal(path, blocks):
     with B.BagWriter(path) as w:
-        w.write_event(T0, "e", B.START, design(0))
-        w.write_block(B.SETPOINT_TOPIC, T0, SP_RATE, B.SETPOINT_CHANNELS, B.SETPOINT_UNITS, "base", 0,
+        w.write_event(T0, "e", C.START, design(0))
+        w.write_block(C.SETPOINT_TOPIC, T0, SP_RATE, C.SETPOINT_CHANNELS, C.SETPOINT_UNITS, "base", 0,
                       np.zeros((10, 6)))
         for args in blocks:
-            block(w, B.WRENCH_TOPIC, *args)
+            block(w, C.WRENCH_TOPIC, *args)
 
 
 def test_stream_inconsistencies(tmp_path):
     z = np.zeros((10, 6))
     dt = 10 * B._NS // 500
-    minimal(tmp_path / "units", [(T0, 0, z), (T0 + dt, 10, z, B.WRENCH_CHANNELS, ("N",) * 6)])
+    minimal(tmp_path / "units", [(T0, 0, z), (T0 + dt, 10, z, C.WRENCH_CHANNELS, ("N",) * 6)])
     rec = B.read_bag(tmp_path / "units")   # the changed block is skipped by name, the rest read
-    assert rec.streams[B.WRENCH_TOPIC].n_samples == 10
+    assert rec.streams[C.WRENCH_TOPIC].n_samples == 10
     assert any("message 1 skipped (differs from the topic's first block: units" in w for w in rec.warnings)
-    minimal(tmp_path / "rate", [(T0, 0, z), (T0 + dt, 10, z, B.WRENCH_CHANNELS, B.WRENCH_UNITS, 250.0)])
+    minimal(tmp_path / "rate", [(T0, 0, z), (T0 + dt, 10, z, C.WRENCH_CHANNELS, C.WRENCH_UNITS, 250.0)])
     rec = B.read_bag(tmp_path / "rate")
     assert any("skipped (differs from the topic's first block: sample_rate" in w for w in rec.warnings)
     minimal(tmp_path / "overlap", [(T0, 0, z), (T0 + dt // 2, 5, z + 1)])
@@ -260,7 +261,7 @@ def test_stream_inconsistencies(tmp_path):
         B.read_bag(tmp_path / "overlap")
     minimal(tmp_path / "dup", [(T0, 0, z), (T0, 0, z), (T0 + dt, 10, z)])
     rec = B.read_bag(tmp_path / "dup")
-    assert rec.streams[B.WRENCH_TOPIC].data.shape == (20, 6) and any("twice" in w for w in rec.warnings)
+    assert rec.streams[C.WRENCH_TOPIC].data.shape == (20, 6) and any("twice" in w for w in rec.warnings)
     minimal(tmp_path / "back", [(T0, 0, z), (T0 + dt // 3, 10, z)])
     rec = B.read_bag(tmp_path / "back")
     assert any("stamps disagree" in w and "first_index 10" in w for w in rec.warnings)
@@ -291,30 +292,30 @@ def test_bag_of_rosbags_plain_writer(tmp_path):
     trig = T0 + B._NS
     with Writer(tmp_path / "plain", version=9, storage_plugin=StoragePlugin.MCAP) as w:
         c = {t: w.add_connection(t, ty, typestore=ts) for t, ty in _TOPIC_TYPES.items()}
-        w.write(c[B.SETUP_TOPIC], T0, ts.serialize_cdr(T["std_msgs/msg/String"](data="a: 1"), B.STRING_TYPE))
-        for k, ns in ((B.START, T0 + 1), (B.TRIGGER, trig), (B.END, trig + B._NS)):
-            m = T[B.EVENT_TYPE](header=header(ns), experiment_id="only", kind=k,
-                                design_json=json.dumps(design(0, P=4, N=200, ramp=0.1)) if k == B.START else "")
-            w.write(c[B.EVENT_TOPIC], ns, ts.serialize_cdr(m, B.EVENT_TYPE))
+        w.write(c[C.SETUP_TOPIC], T0, ts.serialize_cdr(T["std_msgs/msg/String"](data="a: 1"), C.STRING_TYPE))
+        for k, ns in ((C.START, T0 + 1), (C.TRIGGER, trig), (C.END, trig + B._NS)):
+            m = T[C.EVENT_TYPE](header=header(ns), experiment_id="only", kind=k,
+                                design_json=json.dumps(design(0, P=4, N=200, ramp=0.1)) if k == C.START else "")
+            w.write(c[C.EVENT_TOPIC], ns, ts.serialize_cdr(m, C.EVENT_TYPE))
         a = 0
         for n in [7, 100, 93] * 5:                                   # 1000 samples in blocks of varying size
             stamp = trig + a * 1_000_000
-            out.append((c[B.SETPOINT_TOPIC], stamp, T[B.SAMPLE_BLOCK_TYPE](
-                header=header(stamp, "base"), sample_rate=1000.0, channels=list(B.SETPOINT_CHANNELS),
-                units=list(B.SETPOINT_UNITS), first_index=a, data=sp[a:a + n].ravel())))
+            out.append((c[C.SETPOINT_TOPIC], stamp, T[C.SAMPLE_BLOCK_TYPE](
+                header=header(stamp, "base"), sample_rate=1000.0, channels=list(C.SETPOINT_CHANNELS),
+                units=list(C.SETPOINT_UNITS), first_index=a, data=sp[a:a + n].ravel())))
             a += n
         for a in range(0, 503, 50):
             stamp = trig + a * 2_000_000
-            out.append((c[B.WRENCH_TOPIC], stamp + 7, T[B.SAMPLE_BLOCK_TYPE](
-                header=header(stamp, "load_cell"), sample_rate=500.0, channels=list(B.WRENCH_CHANNELS),
-                units=list(B.WRENCH_UNITS), first_index=a, data=wr[a:a + 50].ravel())))
+            out.append((c[C.WRENCH_TOPIC], stamp + 7, T[C.SAMPLE_BLOCK_TYPE](
+                header=header(stamp, "load_cell"), sample_rate=500.0, channels=list(C.WRENCH_CHANNELS),
+                units=list(C.WRENCH_UNITS), first_index=a, data=wr[a:a + 50].ravel())))
         rng.shuffle(out)
         for conn, t, m in out:
-            w.write(conn, t, ts.serialize_cdr(m, B.SAMPLE_BLOCK_TYPE))
+            w.write(conn, t, ts.serialize_cdr(m, C.SAMPLE_BLOCK_TYPE))
     rec = B.read_bag(tmp_path / "plain")
     assert rec.setup_text == "a: 1" and not rec.warnings, rec.warnings
-    assert np.array_equal(rec.streams[B.SETPOINT_TOPIC].data, sp)
-    assert np.array_equal(rec.streams[B.WRENCH_TOPIC].data, wr)
+    assert np.array_equal(rec.streams[C.SETPOINT_TOPIC].data, sp)
+    assert np.array_equal(rec.streams[C.WRENCH_TOPIC].data, wr)
     (x,) = B.segment_experiments(rec)
     assert np.array_equal(x.setpoint.data, sp) and x.wrench.data.shape[0] == 501    # 0 .. 1 s at 500 Hz
     np.testing.assert_allclose(x.wrench.t, np.arange(501) / 500.0, atol=1e-9)

@@ -17,6 +17,7 @@ import numpy as np
 from std_msgs.msg import Header
 import pytest
 
+from hexapod_ros import contract as C
 from hexapod_ros.io.config import config_dir
 from hexapod_ros.io.hexapod_file import load_hexapod
 from hexapod_ros.core.kinematics import Datum, inverse_kinematics
@@ -225,7 +226,7 @@ def test_daq_node_publishes_each_experiments_edge_in_its_sample_clock(rig):
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
 
-    from hexapod_ros.io.bags import EVENT_TOPIC, TRIGGER_EDGE_TOPIC, WRENCH_TOPIC
+    from hexapod_ros.contract import EVENT_TOPIC, TRIGGER_EDGE_TOPIC, WRENCH_TOPIC
     from hexapod_ros.nodes.common import stamp_at, stream_qos
     from hexapod_ros.nodes.daq import DaqNode
 
@@ -236,7 +237,7 @@ def test_daq_node_publishes_each_experiments_edge_in_its_sample_clock(rig):
         Parameter("sample_rate", value=FS), Parameter("block_size", value=BLOCK),
         Parameter("diagnostics_period_s", value=0.1)])
     c = rclpy.create_node("edge_test_client", context=ctx)
-    line = c.create_publisher(TriggerEdge, fake_timeline.TRIGGER_LINE_TOPIC, stream_qos(100))
+    line = c.create_publisher(TriggerEdge, C.TRIGGER_LINE_TOPIC, stream_qos(100))
     events = c.create_publisher(ExperimentEvent, EVENT_TOPIC, stream_qos(1000))
     diag = []
     c.create_subscription(DiagnosticArray, "/diagnostics", diag.append, 100)
@@ -251,7 +252,7 @@ def test_daq_node_publishes_each_experiments_edge_in_its_sample_clock(rig):
         assert wait_for(lambda: line.get_subscription_count() >= 1 and events.get_subscription_count() >= 1)
         start = fake.timeline_start_ns
         t_edge = start + 2_000 * 500_000 + 123_456  # between DAQ samples 2000 and 2001: located at 2001
-        line.publish(TriggerEdge(header=Header(stamp=stamp_at(t_edge)), stream=fake_timeline.SERVO_STREAM,
+        line.publish(TriggerEdge(header=Header(stamp=stamp_at(t_edge)), stream=C.SERVO_STREAM,
                                  sample_index=77))
         trig_ros = fake.stream_start_ns + 2_001 * 500_000 - 300_000
         events.publish(ExperimentEvent(header=Header(stamp=stamp_at(trig_ros)), experiment_id="exp00",

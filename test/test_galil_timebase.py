@@ -150,7 +150,7 @@ def test_the_fake_node_publishes_truth_and_trigger_edges_on_the_servo_clock(ros_
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
 
-    from hexapod_ros.hardware.fake_timeline import SERVO_STREAM, TRIGGER_LINE_TOPIC, TRUTH_TOPIC
+    from hexapod_ros.contract import SERVO_STREAM, TRIGGER_LINE_TOPIC, TRUTH_TOPIC
     from hexapod_ros.nodes.common import stream_qos
     from hexapod_ros.nodes.fake_galil import FakeGalilNode
 

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hexapod_ros import contract as C
 from hexapod_ros.app.campaign import simulate_campaign
 from hexapod_ros.io.config import ConfigError, config_dir, read_text
 from hexapod_ros.core.multisine import MultisineSpec, design_multisine
@@ -50,18 +51,18 @@ def rewrite(rec, out: Path, wrench=None, saturation=None, sat_rate=None, sat_shi
     """``rec`` rewritten to ``out``: ``wrench(b, args, raw) -> raw | None`` may replace the raw CDR of wrench block
     ``b`` (``args`` = encode_sample_block's); ``saturation`` (n, 1) flags are written on /loadcell/saturation with
     the wrench's blocks (``sat_rate``, ``sat_shift`` of first_index, ``sat_channels``, ``sat_keep(b)``)."""
-    wr, sp = rec.streams[bags.WRENCH_TOPIC], rec.streams[bags.SETPOINT_TOPIC]
+    wr, sp = rec.streams[C.WRENCH_TOPIC], rec.streams[C.SETPOINT_TOPIC]
     with bags.BagWriter(out) as w:
         w.write_setup(rec.setup_text, int(rec.events[0][0]) - 1)
         for stamp, eid, kind, dj in rec.events:
             w.write_event(stamp, eid, kind, dj)
-        jobs = [(sp, bags.SETPOINT_TOPIC, sp.data, None), (wr, bags.WRENCH_TOPIC, wr.data, wrench)]
+        jobs = [(sp, C.SETPOINT_TOPIC, sp.data, None), (wr, C.WRENCH_TOPIC, wr.data, wrench)]
         if saturation is not None:
-            jobs.append((wr, bags.SATURATION_TOPIC, saturation, None))
+            jobs.append((wr, C.SATURATION_TOPIC, saturation, None))
         for s, topic, data, mutate in jobs:
             starts = np.concatenate([[0], np.cumsum(s.block_lengths)])
-            sat = topic == bags.SATURATION_TOPIC
-            conn = w._connection(topic, bags.SAMPLE_BLOCK_TYPE)  # noqa: SLF001 - raw bytes, as a recorder writes
+            sat = topic == C.SATURATION_TOPIC
+            conn = w._connection(topic, C.SAMPLE_BLOCK_TYPE)  # noqa: SLF001 - raw bytes, as a recorder writes
             for b in range(len(s.first_index)):
                 if sat and sat_keep is not None and not sat_keep(b):
                     continue
@@ -78,7 +79,7 @@ def rewrite(rec, out: Path, wrench=None, saturation=None, sat_rate=None, sat_shi
 
 def _block_in_period(rec, exp, period: int) -> int:
     """The wrench block holding the middle of excitation period ``period``."""
-    wr = rec.streams[bags.WRENCH_TOPIC]
+    wr = rec.streams[C.WRENCH_TOPIC]
     t = exp.excitation_start_ns + int((period + 0.5) * exp.period_s * 1e9)
     return int(np.searchsorted(wr.block_stamps_ns, t)) - 1
 
@@ -99,14 +100,14 @@ def test_a_bag_cut_inside_its_end_magic_still_reads_whole(src, tmp_path):
     whole = rewrite(rec, tmp_path / "whole")
     (mcap,) = whole.glob("*.mcap")
     raw = mcap.read_bytes()
-    n = rec.streams[bags.WRENCH_TOPIC].n_samples
+    n = rec.streams[C.WRENCH_TOPIC].n_samples
     for cut in (1, 8):
         d = tmp_path / f"cut{cut}"
         d.mkdir()
         shutil.copy(whole / "metadata.yaml", d / "metadata.yaml")
         (d / mcap.name).write_bytes(raw[:-cut])
         got = bags.read_bag(d)
-        assert got.streams[bags.WRENCH_TOPIC].n_samples == n
+        assert got.streams[C.WRENCH_TOPIC].n_samples == n
         assert any("no footer or summary" in w and "end magic" in w for w in got.warnings), got.warnings
 
 
@@ -119,8 +120,8 @@ def test_a_cut_bag_reads_to_its_last_chunk_or_fails_in_one_line_at_any_offset(tm
     w.flush()
     synced = {}
     for k in range(20):
-        w.write_block(bags.WRENCH_TOPIC, 10**9 + k * 50_000_000, 2000.0, bags.WRENCH_CHANNELS, bags.WRENCH_UNITS,
-                      bags.WRENCH_FRAME, k * 100, np.full((100, 6), float(k)))
+        w.write_block(C.WRENCH_TOPIC, 10**9 + k * 50_000_000, 2000.0, C.WRENCH_CHANNELS, C.WRENCH_UNITS,
+                      C.WRENCH_FRAME, k * 100, np.full((100, 6), float(k)))
         w.flush()
         if (k + 1) % 5 == 0:
             w.sync()
@@ -139,7 +140,7 @@ def test_a_cut_bag_reads_to_its_last_chunk_or_fails_in_one_line_at_any_offset(tm
         except bags.BagError as exc:
             assert want == 0 and "\n" not in str(exc), (off, exc)
             continue
-        s = got.streams.get(bags.WRENCH_TOPIC)
+        s = got.streams.get(C.WRENCH_TOPIC)
         assert (s.n_samples if s else 0) >= want, off
 
 
@@ -152,7 +153,7 @@ def test_a_garbage_metadata_yaml_reads_the_mcap_and_says_so_in_one_line(src, tmp
     out = rewrite(rec, tmp_path / "b")
     (out / "metadata.yaml").write_bytes(meta)
     got = bags.read_bag(out)
-    assert got.streams[bags.WRENCH_TOPIC].n_samples == rec.streams[bags.WRENCH_TOPIC].n_samples
+    assert got.streams[C.WRENCH_TOPIC].n_samples == rec.streams[C.WRENCH_TOPIC].n_samples
     [w] = [w for w in got.warnings if "metadata.yaml" in w]
     assert "unreadable" in w and "\n" not in w
 
@@ -223,7 +224,7 @@ def test_a_first_index_jump_is_named_not_a_memory_error(src, tmp_path, capsys):
 
 # ------------------------------------------------------------------------------------------- saturation
 def _flags(rec, value=0.0):
-    return np.full((rec.streams[bags.WRENCH_TOPIC].n_samples, 1), value)
+    return np.full((rec.streams[C.WRENCH_TOPIC].n_samples, 1), value)
 
 
 def test_saturation_on_every_period_says_saturated(src, tmp_path, capsys):
@@ -231,7 +232,7 @@ def test_saturation_on_every_period_says_saturated(src, tmp_path, capsys):
     saturation); now the error names the saturated periods and the topic."""
     rec, exp = src
     every = _flags(rec)
-    wr = rec.streams[bags.WRENCH_TOPIC]
+    wr = rec.streams[C.WRENCH_TOPIC]
     for p in range(4):
         every[np.searchsorted(wr.sample_stamps_ns(), exp.excitation_start_ns + int((p + 0.5) * exp.period_s * 1e9))] = 1
     for name, flags, n in (("all", _flags(rec, 1.0), None), ("every", every, 4)):
@@ -352,8 +353,8 @@ def test_recorder_reports_a_wrong_typed_contract_topic_and_malformed_blocks(tmp_
     diags = []
     node.create_subscription(DiagnosticArray, "/diagnostics",
                              lambda m: diags.extend(s for s in m.status if s.name == "recorder"), 50)
-    wrong = node.create_publisher(String, bags.SETPOINT_TOPIC, stream_qos(1000))
-    pub = node.create_publisher(SampleBlock, bags.WRENCH_TOPIC, stream_qos(1000))
+    wrong = node.create_publisher(String, C.SETPOINT_TOPIC, stream_qos(1000))
+    pub = node.create_publisher(SampleBlock, C.WRENCH_TOPIC, stream_qos(1000))
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
     spin = threading.Thread(target=ex.spin, daemon=True)
@@ -364,8 +365,8 @@ def test_recorder_reports_a_wrong_typed_contract_topic_and_malformed_blocks(tmp_
             time.sleep(0.05)
         assert pub.get_subscription_count() == 1, "the recorder did not subscribe"
         for k in range(3):
-            m = make_sample_block(stamp_at(10**9, k * 0.05), bags.WRENCH_FRAME, 2000.0, bags.WRENCH_CHANNELS,
-                                  bags.WRENCH_UNITS, k * 100, np.zeros((100, 6)))
+            m = make_sample_block(stamp_at(10**9, k * 0.05), C.WRENCH_FRAME, 2000.0, C.WRENCH_CHANNELS,
+                                  C.WRENCH_UNITS, k * 100, np.zeros((100, 6)))
             if k == 1:
                 m.data = list(m.data) + [1.0]
             pub.publish(m)
@@ -374,13 +375,13 @@ def test_recorder_reports_a_wrong_typed_contract_topic_and_malformed_blocks(tmp_
         def seen():   # the ERROR statuses (level is a one-byte bytes in rclpy)
             return [s for s in list(diags) if (s.level if isinstance(s.level, int) else s.level[0]) == 2]
         while time.monotonic() < deadline and not any(
-                {v.key: v.value for v in s.values}.get(f"malformed:{bags.WRENCH_TOPIC}") == "1" for s in seen()):
+                {v.key: v.value for v in s.values}.get(f"malformed:{C.WRENCH_TOPIC}") == "1" for s in seen()):
             time.sleep(0.05)
         assert seen(), [(d.level, d.message, [(v.key, v.value) for v in d.values]) for d in diags[-2:]]
         last = seen()[-1]
         values = {v.key: v.value for v in last.values}
-        assert f"refused:{bags.SETPOINT_TOPIC}" in values and "std_msgs/msg/String" in last.message, last
-        assert values[f"malformed:{bags.WRENCH_TOPIC}"] == "1"
+        assert f"refused:{C.SETPOINT_TOPIC}" in values and "std_msgs/msg/String" in last.message, last
+        assert values[f"malformed:{C.WRENCH_TOPIC}"] == "1"
     finally:
         proc.send_signal(signal.SIGINT)
         proc.communicate(timeout=20)
@@ -388,7 +389,7 @@ def test_recorder_reports_a_wrong_typed_contract_topic_and_malformed_blocks(tmp_
         node.destroy_node()
         rclpy.shutdown(context=ctx)
     got = bags.read_bag(bag, require=())
-    assert got.streams[bags.WRENCH_TOPIC].n_samples == 200
+    assert got.streams[C.WRENCH_TOPIC].n_samples == 200
     assert any("message 1 skipped" in w for w in got.warnings), got.warnings
 
 

@@ -363,8 +363,9 @@ def test_node_publishes_imu_at_its_rate_in_its_frame(hexapod, tmp_path, ros_doma
     from sensor_msgs.msg import Imu
 
     from hexapod_ros.app.bridge.gate import ACTUATORS
-    from hexapod_ros.hardware.fake_timeline import TRUTH_TOPIC, now_ns
-    from hexapod_ros.io.bags import IMU_TOPIC
+    from hexapod_ros.hardware.fake_timeline import now_ns
+    from hexapod_ros.contract import TRUTH_TOPIC
+    from hexapod_ros.contract import IMU_TOPIC
     from hexapod_ros.nodes.common import ParameterError, make_sample_block, stamp_at, stream_qos
     from hexapod_ros.nodes.imu import ImuNode
 

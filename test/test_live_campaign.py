@@ -29,7 +29,8 @@ def test_dry_siso_campaign_through_the_live_graph_recovers_the_mass(short_design
     from hexapod_ros.cli.run import main as run
     from hexapod_ros.app.diagnosis import diagnose_bag
     from hexapod_ros.app.sysid_job import identify_bag
-    from hexapod_ros.io.bags import END, START, TRIGGER, WRENCH_TOPIC, read_bag
+    from hexapod_ros.io.bags import read_bag
+    from hexapod_ros.contract import END, START, TRIGGER, WRENCH_TOPIC
     monkeypatch.setenv("ROS_DOMAIN_ID", str(ros_domain.domain(0)))  # the run and its subprocesses
     bag, ident = tmp_path / "live.bag", tmp_path / "id"
     truth = FakeRigTruth()

@@ -22,7 +22,7 @@ from hexapod_ros.cli.multisine import load_spec, main
 from hexapod_ros.cli.plan import main as plan_main
 from hexapod_ros.io.config import ConfigError, config_dir
 from hexapod_ros.core.excitation_check import check_design, largest_passing_scale, search_scale
-from hexapod_ros.core.geometry import DOFS
+from hexapod_ros.contract import DOFS
 from hexapod_ros.core.limits import check_trajectory
 from hexapod_ros.core.multisine import (SEGMENT_EXCITATION, SEGMENT_RAMP_IN, SEGMENT_RAMP_OUT, MultisineError,
                                         MultisineSpec, crest_factor, design_multisine, experiment_phases,

@@ -24,9 +24,10 @@ from rclpy.parameter import Parameter  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
-from hexapod_ros.io.bags import (END, EVENT_TOPIC, SETPOINT_CHANNELS, SETPOINT_FRAME, SETPOINT_TOPIC,  # noqa: E402
-                                 SETPOINT_UNITS, SETUP_TOPIC, START, TRIGGER, WRENCH_CHANNELS, WRENCH_FRAME,
-                                 WRENCH_TOPIC, WRENCH_UNITS, BagWriter, read_bag, segment_experiments)
+from hexapod_ros.io.bags import BagWriter, read_bag, segment_experiments
+from hexapod_ros.contract import (END, EVENT_TOPIC, SETPOINT_CHANNELS, SETPOINT_FRAME, SETPOINT_TOPIC, SETPOINT_UNITS,
+                                  SETUP_TOPIC, START, TRIGGER, WRENCH_CHANNELS, WRENCH_FRAME, WRENCH_TOPIC,
+                                  WRENCH_UNITS)
 from hexapod_ros.nodes.common import ParameterError, latched_qos, make_sample_block, stamp_at, stream_qos  # noqa
 from hexapod_ros.nodes.recorder import RecorderNode  # noqa: E402
 from hexapod_ros.nodes.replay import ReplayNode  # noqa: E402

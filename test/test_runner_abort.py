@@ -20,7 +20,8 @@ from rclpy.parameter import Parameter  # noqa: E402
 
 from hexapod_ros.io.config import config_dir  # noqa: E402
 from hexapod_ros.hardware.daq import DaqError  # noqa: E402
-from hexapod_ros.io.bags import ABORT, END, SATURATION_TOPIC, START, TRIGGER, read_bag  # noqa: E402
+from hexapod_ros.io.bags import read_bag  # noqa: E402
+from hexapod_ros.contract import ABORT, END, SATURATION_TOPIC, START, TRIGGER  # noqa: E402
 from hexapod_ros.io.disk_space import (DiskSpaceError, check_free_space, expected_bag_bytes,  # noqa: E402
                                        expected_streams)
 from helpers import surge_design, wait_for  # noqa: E402

@@ -31,7 +31,8 @@ def trajectory(tmp_path_factory):
 
 
 def test_galil_link_lost_mid_motion_aborts_the_experiment(trajectory, tmp_path, ros_domain):
-    from hexapod_ros.io.bags import ABORT, START, TRIGGER, read_bag
+    from hexapod_ros.io.bags import read_bag
+    from hexapod_ros.contract import ABORT, START, TRIGGER
     from hexapod_ros.nodes.daq import DaqNode
     from hexapod_ros.nodes.galil_bridge import GalilBridgeNode
     from hexapod_ros.nodes.loadcell import LoadcellNode

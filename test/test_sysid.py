@@ -12,6 +12,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from hexapod_ros import contract as C
 from hexapod_ros.app.campaign import simulate_campaign
 from hexapod_ros.io.config import ConfigError, config_dir
 from hexapod_ros.core.loadcell import solid_mass_matrix
@@ -294,8 +295,8 @@ def test_a_gap_in_a_recorded_bag_is_reported_and_its_period_left_out(dry, tmp_pa
     simulate_campaign(design, dry.text, TwinModel.from_setup(dry, noise_std=NOISE * 0.1), src, seed=3)
     rec = bags.read_bag(src)
     [exp] = bags.segment_experiments(rec)
-    wr = rec.streams[bags.WRENCH_TOPIC]
-    sp = rec.streams[bags.SETPOINT_TOPIC]
+    wr = rec.streams[C.WRENCH_TOPIC]
+    sp = rec.streams[C.SETPOINT_TOPIC]
     # the block holding the middle of period 1 of the wrench
     t_mid = exp.excitation_start_ns + int(1.5 * exp.period_s * 1e9)
     drop = int(np.searchsorted(wr.block_stamps_ns, t_mid)) - 1
@@ -304,10 +305,10 @@ def test_a_gap_in_a_recorded_bag_is_reported_and_its_period_left_out(dry, tmp_pa
         w.write_setup(rec.setup_text, int(rec.events[0][0]) - 1)
         for stamp, eid, kind, dj in rec.events:
             w.write_event(stamp, eid, kind, dj)
-        for s, topic in ((sp, bags.SETPOINT_TOPIC), (wr, bags.WRENCH_TOPIC)):
+        for s, topic in ((sp, C.SETPOINT_TOPIC), (wr, C.WRENCH_TOPIC)):
             starts = np.concatenate([[0], np.cumsum(s.block_lengths)])
             for b in range(len(s.first_index)):
-                if topic == bags.WRENCH_TOPIC and b == drop:
+                if topic == C.WRENCH_TOPIC and b == drop:
                     continue
                 w.write_block(topic, int(s.block_stamps_ns[b]), s.sample_rate, s.channels, s.units, s.frame_id,
                               int(s.first_index[b]), s.data[starts[b]:starts[b + 1]])
@@ -331,7 +332,7 @@ def test_saturated_periods_in_a_recorded_bag_are_left_out_and_said(dry, tmp_path
     simulate_campaign(design, dry.text, TwinModel.from_setup(dry, noise_std=NOISE * 0.1), src, seed=3)
     rec = bags.read_bag(src)
     [exp] = bags.segment_experiments(rec)
-    wr, sp = rec.streams[bags.WRENCH_TOPIC], rec.streams[bags.SETPOINT_TOPIC]
+    wr, sp = rec.streams[C.WRENCH_TOPIC], rec.streams[C.SETPOINT_TOPIC]
     t = wr.sample_stamps_ns()
     t_mid = exp.excitation_start_ns + int(1.5 * exp.period_s * 1e9)
     k = int(np.searchsorted(t, t_mid))
@@ -344,10 +345,10 @@ def test_saturated_periods_in_a_recorded_bag_are_left_out_and_said(dry, tmp_path
         w.write_setup(rec.setup_text, int(rec.events[0][0]) - 1)
         for stamp, eid, kind, dj in rec.events:
             w.write_event(stamp, eid, kind, dj)
-        for s, topic, d in ((sp, bags.SETPOINT_TOPIC, sp.data), (wr, bags.WRENCH_TOPIC, data),
-                            (wr, bags.SATURATION_TOPIC, flags)):
+        for s, topic, d in ((sp, C.SETPOINT_TOPIC, sp.data), (wr, C.WRENCH_TOPIC, data),
+                            (wr, C.SATURATION_TOPIC, flags)):
             starts = np.concatenate([[0], np.cumsum(s.block_lengths)])
-            ch, un = (("saturated",), ("1",)) if topic == bags.SATURATION_TOPIC else (s.channels, s.units)
+            ch, un = (("saturated",), ("1",)) if topic == C.SATURATION_TOPIC else (s.channels, s.units)
             for b in range(len(s.first_index)):
                 w.write_block(topic, int(s.block_stamps_ns[b]), s.sample_rate, ch, un, s.frame_id,
                               int(s.first_index[b]), d[starts[b]:starts[b + 1]])

@@ -9,6 +9,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from hexapod_ros import contract as C
 from hexapod_ros.app.campaign import CLOCK_ORIGIN_NS, simulate_campaign
 from hexapod_ros.io.config import config_dir
 from hexapod_ros.core.multisine import MultisineSpec, design_multisine
@@ -128,7 +129,7 @@ def test_bag_without_measured_pose_uses_the_commanded_input(dry, tmp_path):
     """A v1 bag: read as before (stamps, commanded), the same numbers whatever the default."""
     bag = _simulate(dry, tmp_path / "v1", _design(periods=2, realizations=1))
     rec = bags.read_bag(bag)
-    assert rec.trigger_edges == [] and rec.imu is None and bags.MEASURED_POSE_TOPIC not in rec.streams
+    assert rec.trigger_edges == [] and rec.imu is None and C.MEASURED_POSE_TOPIC not in rec.streams
     a, _ = identify_bag(bag)
     b, _ = identify_bag(bag, input="commanded")
     assert np.array_equal(a.total_mass, b.total_mass, equal_nan=True) and a.delay_s == b.delay_s
@@ -149,7 +150,7 @@ def _copy_bag(src, dst, edit):
     w.open()
     conns = {c.id: w.add_connection(c.topic, c.msgtype, typestore=ts) for c in reader.connections}
     for c, t, raw in reader.messages():
-        if c.topic == bags.TRIGGER_EDGE_TOPIC:
+        if c.topic == C.TRIGGER_EDGE_TOPIC:
             m = ts.deserialize_cdr(raw, c.msgtype)
             edit(m)
             raw = ts.serialize_cdr(m, c.msgtype)
@@ -161,7 +162,7 @@ def _copy_bag(src, dst, edit):
 
 def test_trigger_edge_that_disagrees_with_the_stamps(rig_bag, tmp_path):
     def shift(m):
-        if m.experiment_id == "exp01" and m.stream == bags.WRENCH_TOPIC:
+        if m.experiment_id == "exp01" and m.stream == C.WRENCH_TOPIC:
             m.sample_index += 5
 
     bag = _copy_bag(rig_bag, tmp_path / "shifted", shift)
@@ -279,7 +280,7 @@ def _drop_imu(src, dst, lo_ns, hi_ns):
     w.open()
     conns = {c.id: w.add_connection(c.topic, c.msgtype, typestore=reader.typestore) for c in reader.connections}
     for c, t, raw in reader.messages():
-        if not (c.topic == bags.IMU_TOPIC and lo_ns <= t < hi_ns):
+        if not (c.topic == C.IMU_TOPIC and lo_ns <= t < hi_ns):
             w.write(conns[c.id], t, raw)
     w.close()
     reader.close()
@@ -290,7 +291,7 @@ def test_lost_imu_samples_leave_their_periods_out(imu_bag, tmp_path):
     """exp00 (2 periods) loses 50 ms of IMU samples in its period 1: no two whole periods left, the commanded
     input, said so; exp01 keeps the IMU input."""
     rec = bags.read_bag(imu_bag)
-    trig = next(ev[0] for ev in rec.events if ev[1] == "exp00" and ev[2] == bags.TRIGGER)
+    trig = next(ev[0] for ev in rec.events if ev[1] == "exp00" and ev[2] == C.TRIGGER)
     start = trig + int(1.0e9) + int(1.3 * 2.5e9)              # ramp-in 1 s, then 1.3 periods of 2.5 s
     bag = _drop_imu(imu_bag, tmp_path / "imu_gap", start, start + 50_000_000)
     assert any("/imu/data" in w and "gap" in w for w in bags.read_bag(bag).warnings)

@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
+from hexapod_ros import contract as C
 from hexapod_ros.core.tracking import (BoardSpec, Camera, TrackingError, calibrate_camera, detect_board, eye_to_hand,
                                        invert, platform_pose, pose_to_matrix, rotation_angle_deg)
 from hexapod_ros.hardware.camera import SyntheticCamera, render_board, undistorted_rays
@@ -234,11 +235,11 @@ def test_the_tracking_report_compares_tracked_with_commanded(tmp_path, capsys):
     for name, with_track in (("ok", True), ("none", False)):
         with bags.BagWriter(tmp_path / name) as w:
             w.write_setup(setup.text, t0 - 10**9)
-            w.write_blocks(bags.SETPOINT_TOPIC, t0, 1000.0, bags.SETPOINT_CHANNELS, bags.SETPOINT_UNITS, "base", sp)
+            w.write_blocks(C.SETPOINT_TOPIC, t0, 1000.0, C.SETPOINT_CHANNELS, C.SETPOINT_UNITS, "base", sp)
             if with_track:
                 for k, (tc, x) in enumerate(zip(t_cam, tracked)):
                     w.write_block("/camera_tracker/platform_pose", t0 + int(round(tc * 1e9)), 20.0,
-                                  bags.SETPOINT_CHANNELS, bags.SETPOINT_UNITS, "base", k, x[None])
+                                  C.SETPOINT_CHANNELS, C.SETPOINT_UNITS, "base", k, x[None])
     assert track(["report", str(tmp_path / "ok"), "--out", str(tmp_path / "rep")]) == 0
     doc = json.loads((tmp_path / "rep" / "tracking.json").read_text())
     assert doc["samples"] == t_cam.size

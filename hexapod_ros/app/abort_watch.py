@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import threading
 import time
+from hexapod_ros.contract import DIAGNOSTICS_TOPIC
 
 __all__ = ["AbortWatcher", "WATCHED", "ERROR_LEVEL"]
 
@@ -115,7 +116,7 @@ class AbortWatcher:
                 return
             silent = [(n, now - d[3]) for n, d in self._diag.items() if now - d[3] > self.timeout_s]
         for name, age in silent:
-            self.trip(name, f"no /diagnostics for {age:.1f} s (the node died or hangs?)")
+            self.trip(name, f"no {DIAGNOSTICS_TOPIC} for {age:.1f} s (the node died or hangs?)")
 
     # ----------------------------------------------------------------------------------------------- the state
     def errors_now(self) -> list:

@@ -22,6 +22,7 @@ import numpy as np
 
 from hexapod_ros.core.multisine import Design, experiment_signal
 from hexapod_ros.core.twin import Periodic, TwinModel, radiation_kernel, simulate_wrench
+from hexapod_ros import contract as C
 from hexapod_ros.io import bags
 from hexapod_ros.io.config import ConfigError
 from hexapod_ros.io.design import design_to_dict, read_design
@@ -158,15 +159,15 @@ def simulate_campaign(design: Design, setup_text: str, model: TwinModel, out, *,
             wrench = simulate_wrench(model.for_experiment(eid), fs, played, t_rel,
                                      periodic=Periodic(s.ramp_samples, s.period_samples, s.periods),
                                      rng=rng, kernel=kernel)
-            w.write_event(t_clock + int(0.5 * lead_s * _NS), eid, bags.START, json.dumps(_design_json(design, e)))
-            w.write_event(trigger_ns, eid, bags.TRIGGER)
+            w.write_event(t_clock + int(0.5 * lead_s * _NS), eid, C.START, json.dumps(_design_json(design, e)))
+            w.write_event(trigger_ns, eid, C.TRIGGER)
             if motion is not None:  # the edge in the wrench's clock: first sample at or after it, and how far
                 u = ((trigger_ns - CLOCK_ORIGIN_NS) * 1e-9 - wrench_phase_s) * fw
                 j_edge = int(np.ceil(u - 1e-9))
-                w.write_trigger_edge(trigger_ns, eid, bags.WRENCH_TOPIC, j_edge, min(max(j_edge - u, 0.0), 0.999999))
-            sp_index = w.write_blocks(bags.SETPOINT_TOPIC, trigger_ns, fs, bags.SETPOINT_CHANNELS,
-                                      bags.SETPOINT_UNITS, bags.SETPOINT_FRAME, poses, sp_index, block_size)
-            w.write_event(end_ns, eid, bags.END)
+                w.write_trigger_edge(trigger_ns, eid, C.WRENCH_TOPIC, j_edge, min(max(j_edge - u, 0.0), 0.999999))
+            sp_index = w.write_blocks(C.SETPOINT_TOPIC, trigger_ns, fs, C.SETPOINT_CHANNELS,
+                                      C.SETPOINT_UNITS, C.SETPOINT_FRAME, poses, sp_index, block_size)
+            w.write_event(end_ns, eid, C.END)
             w0_ns = CLOCK_ORIGIN_NS + round((wrench_phase_s + w_index / fw) * _NS)
             _write_stream(w, w0_ns, fw, wrench, w_index, block_size)
             w_index = j1
@@ -184,6 +185,6 @@ def _write_stream(w, stamp0_ns: int, fw: float, data: np.ndarray, first_index: i
     while a < n:
         b = min(n, a + block_size - (first_index + a) % block_size)
         stamp = stamp0_ns + round(a * _NS / fw)
-        w.write_block(bags.WRENCH_TOPIC, stamp, fw, bags.WRENCH_CHANNELS, bags.WRENCH_UNITS, bags.WRENCH_FRAME,
+        w.write_block(C.WRENCH_TOPIC, stamp, fw, C.WRENCH_CHANNELS, C.WRENCH_UNITS, C.WRENCH_FRAME,
                       first_index + a, data[a:b])
         a = b

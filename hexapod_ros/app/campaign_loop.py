@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Callable, NamedTuple, Protocol, Sequence
 
 from hexapod_ros.app.abort_watch import AbortWatcher
-from hexapod_ros.contract import ABORT, CONTRACT_TOPICS, END, START, TRIGGER
+from hexapod_ros.contract import ABORT, CONTRACT_TOPICS, DIAGNOSTICS_TOPIC, END, START, TRIGGER
 
 __all__ = ["CampaignGraph", "CampaignLoop", "CampaignResult", "ExperimentOutcome", "PlanAnswer", "RunnerError"]
 
@@ -144,7 +144,8 @@ class CampaignLoop:
             self._sleep(0.1)
         d = self.watcher.diagnostics_of("galil_bridge")
         if d is None:
-            progress(f"warning: no /diagnostics from the Galil bridge in {timeout:g} s: its homed state is unknown")
+            progress(f"warning: no {DIAGNOSTICS_TOPIC} from the Galil bridge in {timeout:g} s: "
+                     "its homed state is unknown")
             return
         _, message, values = d
         state, homed = values.get("state"), values.get("homed")

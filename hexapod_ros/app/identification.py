@@ -25,7 +25,8 @@ import numpy as np
 
 from hexapod_ros.app.measured_input import (INPUTS, choose_input, imu_acceleration_spectrum, imu_on_grid, imu_uniform,
                                             measured_on_grid)
-from hexapod_ros.contract import DOFS, IMU_TOPIC, SATURATION_TOPIC, SETPOINT_CHANNELS, WRENCH_CHANNELS, WRENCH_TOPIC
+from hexapod_ros.contract import (DOFS, IMU_TOPIC, SATURATION_TOPIC, SETPOINT_CHANNELS, SETUP_TOPIC, WRENCH_CHANNELS,
+                                  WRENCH_TOPIC)
 from hexapod_ros.core.loadcell import (cg_about_datum, gravity_in_body, gravity_in_datum_home, solid_mass_matrix,
                                        wrench_transform_matrix)
 from hexapod_ros.core.lpm import LpmError, average_realizations, frm_realization, local_polynomial
@@ -697,8 +698,8 @@ def read_experiments(path, setup=None):
     warnings = list(rec.warnings)
     if setup is None:
         if not rec.setup_text:
-            raise IdentificationError(f"{path}: no /hexapod/setup message; give the set-up YAML (--setup)")
-        setup = parse_setup(rec.setup_text, f"{path}: /hexapod/setup")
+            raise IdentificationError(f"{path}: no {SETUP_TOPIC} message; give the set-up YAML (--setup)")
+        setup = parse_setup(rec.setup_text, f"{path}: {SETUP_TOPIC}")
     records = segment_experiments(rec, warnings)
     if not records:
         raise IdentificationError(f"{path}: no finished experiment (START, TRIGGER, END) in the bag"

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hexapod_ros.contract import GAUGE_CHANNELS, WRENCH_CHANNELS
+from hexapod_ros.contract import GAUGE_CHANNELS, RAW_TOPIC, WRENCH_CHANNELS
 from hexapod_ros.core.sample_gaps import GapCounter
 
 __all__ = ["LoadcellMonitor", "STALE_S"]
@@ -58,16 +58,16 @@ class LoadcellMonitor:
             level, message = "ERROR", f"saturated gauge(s) {sat}: wrench invalid in those samples"
             cause = "saturation"
         elif stale:
-            level, message = "ERROR", "no /loadcell/raw block for over 1 s"
+            level, message = "ERROR", f"no {RAW_TOPIC} block for over 1 s"
             cause = "stale"
         elif self._gap_in_period:
-            level, message = "WARN", f"gap(s) in /loadcell/raw ({self.gaps.gaps} so far)"
+            level, message = "WARN", f"gap(s) in {RAW_TOPIC} ({self.gaps.gaps} so far)"
         elif over:
             level, message = "WARN", f"beyond the rated range on {over}"
         elif not tared:
             level, message = "WARN", "not tared yet (call ~/tare at home, at rest)"
         elif self.last_raw_mono is None:
-            level, message = "WARN", "waiting for /loadcell/raw"
+            level, message = "WARN", f"waiting for {RAW_TOPIC}"
         else:
             level, message = "OK", "measuring"
         self._sat_gauges[:] = False

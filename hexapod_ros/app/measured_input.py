@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from hexapod_ros.contract import IMU_TOPIC, MEASURED_POSE_TOPIC
 from hexapod_ros.core.imu_kinematics import datum_acceleration_spectrum
 
 __all__ = ["INPUTS", "IMU_MIN_RATE_FACTOR", "lagrange4", "measured_on_grid", "imu_uniform", "imu_on_grid",
@@ -138,17 +139,17 @@ def _choose_imu(ex, t_start: float, t_stop: float, imu_in_platform, f_top: float
         return "commanded", (f"{fell}the set-up has no imu_in_platform (the IMU's pose in platform, needed for the "
                              "lever arm and the axes): fell back to the commanded input")
     if getattr(ex, "imu", None) is None or ex.imu.shape[0] == 0:
-        return "commanded", f"{fell}the bag has no /imu/data for this experiment: fell back to the commanded input"
+        return "commanded", f"{fell}the bag has no {IMU_TOPIC} for this experiment: fell back to the commanded input"
     t_end = ex.t_imu0 + (ex.imu.shape[0] - 1) / ex.imu_rate
     margin = 2.0 / ex.imu_rate
     if ex.t_imu0 > t_start - margin or t_end < t_stop + margin:
-        return "commanded", (f"{fell}/imu/data covers {ex.t_imu0:.3f} to {t_end:.3f} s, the excitation runs "
+        return "commanded", (f"{fell}{IMU_TOPIC} covers {ex.t_imu0:.3f} to {t_end:.3f} s, the excitation runs "
                              f"{t_start:.3f} to {t_stop:.3f} s: fell back to the commanded input")
     if f_top is not None and ex.imu_rate < IMU_MIN_RATE_FACTOR * f_top:
-        return "commanded", (f"{fell}/imu/data runs at {ex.imu_rate:g} Hz, below {IMU_MIN_RATE_FACTOR:g} times the "
+        return "commanded", (f"{fell}{IMU_TOPIC} runs at {ex.imu_rate:g} Hz, below {IMU_MIN_RATE_FACTOR:g} times the "
                              f"highest line ({f_top:g} Hz) the interpolation onto the setpoint grid needs: fell back "
                              "to the commanded input")
-    return "imu", (f"asked for (--input imu): /imu/data at {ex.imu_rate:.6g} Hz, placed by its stamps, resampled "
+    return "imu", (f"asked for (--input imu): {IMU_TOPIC} at {ex.imu_rate:.6g} Hz, placed by its stamps, resampled "
                    "onto the setpoint grid, spectral inverse with the lever arm and the tilt term")
 
 
@@ -165,11 +166,11 @@ def choose_input(ex, requested: str | None, t_start: float, t_stop: float, *, im
     has = getattr(ex, "mp", None) is not None and ex.t_mp.size > 0
     asked = "asked for the measured input but " if requested == "measured" else ""
     if not has:
-        return "commanded", f"{asked}the bag has no /hexapod/measured_pose for this experiment"
+        return "commanded", f"{asked}the bag has no {MEASURED_POSE_TOPIC} for this experiment"
     margin = 2.0 / ex.mp_rate
     if ex.t_mp[0] > t_start - margin or ex.t_mp[-1] < t_stop + margin:
-        return "commanded", (f"{asked}/hexapod/measured_pose covers {ex.t_mp[0]:.3f} to {ex.t_mp[-1]:.3f} s, the "
+        return "commanded", (f"{asked}{MEASURED_POSE_TOPIC} covers {ex.t_mp[0]:.3f} to {ex.t_mp[-1]:.3f} s, the "
                              f"excitation runs {t_start:.3f} to {t_stop:.3f} s")
     why = "asked for (--input measured)" if requested == "measured" else \
-        "default: the bag's /hexapod/measured_pose covers the excitation"
+        f"default: the bag's {MEASURED_POSE_TOPIC} covers the excitation"
     return "measured", why

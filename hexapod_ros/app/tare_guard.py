@@ -14,7 +14,7 @@ from typing import Callable
 
 import numpy as np
 
-from hexapod_ros.contract import GAUGE_CHANNELS
+from hexapod_ros.contract import GAUGE_CHANNELS, RAW_TOPIC
 
 __all__ = ["RestDetector", "TareGuard", "TareWindow", "TareRefused"]
 
@@ -103,7 +103,7 @@ class TareGuard:
         if not at_rest:
             raise TareRefused(why)
         if not recent or not raw_fresh:
-            raise TareRefused("no recent /loadcell/raw data")
+            raise TareRefused(f"no recent {RAW_TOPIC} data")
         t_end = recent[-1][0] + int(round(len(recent[-1][2]) / recent[-1][1] * 1e9))
         t_from = t_end - int(self.window_s * 1e9)
         parts = []

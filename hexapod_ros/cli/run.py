@@ -80,7 +80,7 @@ OPTIONS = (
                                                "synthetic camera) and write BAG.tracking/ (hexapod-track report) "
                                                "at the end")),
     ("--keep-saturated", dict(action="store_true", help="do not abort on load-cell saturation: record through it "
-                                                        "(flagged on /loadcell/saturation; the identification "
+                                                        f"(flagged on {SATURATION_TOPIC}; the identification "
                                                         "leaves those periods out)")),
     ("--quiet", dict(action="store_true")),
 )

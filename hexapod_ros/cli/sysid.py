@@ -52,7 +52,7 @@ from hexapod_ros.app.measured_input import INPUTS
 from hexapod_ros.app.servo_playback import ServoPlayback
 from hexapod_ros.app.sysid_job import MAX_DELAY_S, check_delay, predicted_matrices, run_identify
 from hexapod_ros.cli.errors import Parser, check_in_path, check_out_dir, number, run, whole
-from hexapod_ros.contract import DOFS
+from hexapod_ros.contract import DOFS, IMU_TOPIC, MEASURED_POSE_TOPIC, SETUP_TOPIC
 from hexapod_ros.core.effects import analyse, corrected_inputs, effects_to_model
 from hexapod_ros.core.twin import TwinModel
 from hexapod_ros.hardware.imu import RATE_RANGE as IMU_RATE_RANGE
@@ -352,7 +352,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("identify", help="identify a bag: identification.json, npz, plots")
     p.add_argument("bag")
     p.add_argument("--out", required=True)
-    p.add_argument("--setup", help="set-up YAML overriding the bag's /hexapod/setup")
+    p.add_argument("--setup", help=f"set-up YAML overriding the bag's {SETUP_TOPIC}")
     p.add_argument("--delay", default="auto", help="auto (estimate from the phase), none, or seconds to remove")
     p.add_argument("--delay-from", help="take delay_s from an identification.json (e.g. of the dry run)")
     p.add_argument("--degree", type=whole(0, 6), default=2, help="degree of the local polynomials (default 2)")
@@ -378,9 +378,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="s, time constant of a first-order servo lag")
     s.add_argument("--measured", action="store_true",
                    help="play the commands through the fake controller's PID (40 Hz, TM 1000) and record "
-                        "/hexapod/measured_pose and the trigger edges")
+                        f"{MEASURED_POSE_TOPIC} and the trigger edges")
     s.add_argument("--imu", action="store_true",
-                   help="record /imu/data from the fake IMU (BMI088-like noise and bias, its own clock) for the "
+                   help=f"record {IMU_TOPIC} from the fake IMU (BMI088-like noise and bias, its own clock) for the "
                         "motion played; the set-up needs imu_in_platform")
     s.add_argument("--imu-rate", type=number(IMU_RATE_RANGE[0], IMU_RATE_RANGE[1], "Hz"), default=None,
                    help="Hz, the IMU's output data rate with --imu (default 400; the BMI088's 1 to 2000)")
@@ -399,7 +399,7 @@ def build_parser() -> argparse.ArgumentParser:
     g = sub.add_parser("diagnose", help="what the simulation gets wrong: diagnosis.json, model.yaml, report")
     g.add_argument("bag")
     g.add_argument("--out", required=True)
-    g.add_argument("--setup", help="set-up YAML overriding the bag's /hexapod/setup")
+    g.add_argument("--setup", help=f"set-up YAML overriding the bag's {SETUP_TOPIC}")
     g.add_argument("--effects", help="comma-separated effects to try (default: the whole catalogue)")
     g.add_argument("--min-gain", type=number(0, 1, hi_open=True), default=0.01,
                    help="smallest share of the misfit beyond noise an effect must remove (default 0.01)")

@@ -20,10 +20,9 @@ from typing import Any, Mapping, NamedTuple
 
 import numpy as np
 
-from hexapod_ros.contract import DOFS
 
 __all__ = ["Actuator", "Hexapod", "JointLayout", "joint_layout", "plate_normals", "check_inertia",
-           "ujoint_angle_limits", "DOFS"]
+           "ujoint_angle_limits"]
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,7 @@ A real rig has one oscillator per device; the fake rig has one for all of them: 
 fake controller's servo sample ``n`` is at ``epoch + n * servo period``, the fake DAQ's sample ``j`` at
 ``start + j / sample_rate``. What a fake records is computed from these counts, never from when a thread ran.
 
-Fake-only topics (never on hardware):
+Fake-only topics (never on hardware; their names are in :mod:`hexapod_ros.contract`):
 
 - ``/fake/actuator_truth`` (SampleBlock ``a1 .. a6``, m, frame ``base``): the simulated true actuator lengths;
   ``first_index`` is the controller's servo sample of the first row, ``sample_rate`` 1 / servo period, and
@@ -19,9 +19,7 @@ from __future__ import annotations
 
 import time
 
-from hexapod_ros.contract import SERVO_STREAM, TRIGGER_LINE_TOPIC, TRUTH_TOPIC  # noqa: F401  (re-exported for now)
-
-__all__ = ["now_ns", "SERVO_STREAM", "TRIGGER_LINE_TOPIC", "TRUTH_TOPIC"]
+__all__ = ["now_ns"]
 
 
 def now_ns() -> int:

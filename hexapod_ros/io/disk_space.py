@@ -19,8 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from hexapod_ros.io.bags import (IMU_TOPIC, MEASURED_POSE_TOPIC, SATURATION_TOPIC, SETPOINT_CHANNELS, SETPOINT_TOPIC,
-                                 WRENCH_CHANNELS, WRENCH_TOPIC, encode_sample_block)
+from hexapod_ros.io.bags import encode_sample_block
+from hexapod_ros.contract import (FEEDBACK_TOPIC, IMU_TOPIC, MEASURED_POSE_TOPIC, SATURATION_TOPIC, SETPOINT_CHANNELS,
+                                  SETPOINT_TOPIC, WRENCH_CHANNELS, WRENCH_TOPIC)
 
 __all__ = ["StreamRate", "DiskSpaceError", "design_duration_s", "expected_bag_bytes", "check_free_space",
            "MCAP_MESSAGE_OVERHEAD", "expected_streams", "FixedMessageRate", "WRENCH_RATE", "FEEDBACK_RATE"]
@@ -76,7 +77,7 @@ def expected_streams(sample_rate: float, pose_topics=(), measured: bool = True) 
     streams = [StreamRate(SETPOINT_TOPIC, sample_rate, SETPOINT_CHANNELS, 100),
                StreamRate(WRENCH_TOPIC, WRENCH_RATE, WRENCH_CHANNELS, 100, "load_cell"),
                StreamRate(SATURATION_TOPIC, WRENCH_RATE, ("saturated",), 100, "load_cell"),
-               StreamRate("/hexapod/actuator_feedback", FEEDBACK_RATE, tuple(f"a{i}" for i in range(1, 7)), 1)]
+               StreamRate(FEEDBACK_TOPIC, FEEDBACK_RATE, tuple(f"a{i}" for i in range(1, 7)), 1)]
     if measured:
         streams += [StreamRate(MEASURED_POSE_TOPIC, MEASURED_POSE_RATE, SETPOINT_CHANNELS, 10),
                     FixedMessageRate(IMU_TOPIC, IMU_RATE, IMU_MESSAGE_BYTES)]

@@ -32,8 +32,8 @@ from rclpy.node import Node
 from std_msgs.msg import Header
 
 from hexapod_ros.app.daq_monitor import DaqMonitor
-from hexapod_ros.contract import (EVENT_TOPIC, GAUGE_CHANNELS, GAUGE_UNITS, RAW_TOPIC, TRIGGER_EDGE_TOPIC,
-                                  TRIGGER_LINE_TOPIC, TRUTH_TOPIC, WRENCH_FRAME)
+from hexapod_ros.contract import (DIAGNOSTICS_TOPIC, EVENT_TOPIC, GAUGE_CHANNELS, GAUGE_UNITS, RAW_TOPIC,
+                                  TRIGGER_EDGE_TOPIC, TRIGGER_LINE_TOPIC, TRUTH_TOPIC, WRENCH_FRAME)
 from hexapod_ros.hardware.backend import OwnsBackend
 from hexapod_ros.hardware.daq import (DEFAULT_NI_CHANNELS, DEFAULT_NI_COUNTER, DEFAULT_NI_COUNTER_TERMINAL, DaqBackend,
                                       DaqConfigError, DaqError, FakeDaqBackend, check_sample_rate)
@@ -52,11 +52,11 @@ PARAMETERS = {
     "counter_channel": (DEFAULT_NI_COUNTER, "nidaqmx: the NI 9402 counter that counts trigger edges ('' = none)"),
     "counter_terminal": (DEFAULT_NI_COUNTER_TERMINAL, "nidaqmx: the 9402 input wired to the Galil's trigger output"),
     "start_trigger": ("", "'' = start at once; else the PFI terminal of the start trigger (e.g. '/cDAQ1Mod3/PFI0'); "
-                          "the fake starts at the first /fake/trigger_line edge, at the edge's time"),
+                          f"the fake starts at the first {TRIGGER_LINE_TOPIC} edge, at the edge's time"),
     "loadcell_config": ("", "the fake's transducer: loadcell YAML ('' = config/loadcell.yaml)"),
     "fake_wrench": ([0.0] * 6, "the fake's constant true wrench, N and N m, load_cell frame, untared"),
     "fake_source": ("constant", "the fake's true wrench: 'constant' (fake_wrench) or 'twin' (the twin of "
-                                "setup_file fed by the fake controller's /fake/actuator_truth)"),
+                                f"setup_file fed by the fake controller's {TRUTH_TOPIC})"),
     "setup_file": ("", "fake_source twin: the contract set-up YAML of the payload"),
     "hexapod_config": ("", "fake_source twin: hexapod YAML ('' = config/hexapod.yaml)"),
     "fake_smooth_hz": (30.0, "fake_source twin: zero-phase low-pass of the true motion (the strut and "
@@ -64,7 +64,7 @@ PARAMETERS = {
     "fake_noise_v": (0.0, "the fake's gauge noise, V rms"),
     "fake_gauge_gain": ([1.0] * 6, "the fake's gauge gains (1 = nominal)"),
     "fake_gauge_offset_v": ([0.0] * 6, "the fake's gauge offsets, V"),
-    "diagnostics_period_s": (1.0, "period of /diagnostics, s"),
+    "diagnostics_period_s": (1.0, f"period of {DIAGNOSTICS_TOPIC}, s"),
 }
 
 

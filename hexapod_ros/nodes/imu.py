@@ -29,7 +29,7 @@ from hexapod_msgs.msg import SampleBlock
 from rclpy.node import Node
 from sensor_msgs.msg import Imu
 
-from hexapod_ros.contract import ACTUATOR_CHANNELS, ACTUATOR_UNITS, IMU_FRAME, IMU_TOPIC, TRUTH_TOPIC
+from hexapod_ros.contract import ACTUATOR_CHANNELS, ACTUATOR_UNITS, DIAGNOSTICS_TOPIC, IMU_FRAME, IMU_TOPIC, TRUTH_TOPIC
 from hexapod_ros.hardware.backend import OwnsBackend
 from hexapod_ros.hardware.fake_timeline import now_ns
 from hexapod_ros.hardware.imu import BMI088_NOISE, FakeImu, ImuConfigError, ImuError, ImuNoise, ImuSamples
@@ -42,7 +42,7 @@ from hexapod_ros.nodes.common import (Diagnostics, ParameterError, SampleBlockEr
 __all__ = ["ImuNode", "main", "PARAMETERS"]
 
 PARAMETERS = {
-    "backend": ("fake", "'fake' (FakeImu, fed by /fake/actuator_truth)"),
+    "backend": ("fake", f"'fake' (FakeImu, fed by {TRUTH_TOPIC})"),
     "setup_file": ("", "the set-up YAML (gravity, motion_datum_in_platform, imu_in_platform), required; a set-up "
                        "without imu_in_platform is refused"),
     "hexapod_config": ("", "hexapod YAML ('' = config/hexapod.yaml)"),
@@ -55,7 +55,7 @@ PARAMETERS = {
     "accel_bandwidth_hz": (0.0, "accelerometer low-pass -3 dB, Hz (0: the BMI088's for rate_hz, 145 Hz at 400 Hz)"),
     "gyro_bandwidth_hz": (0.0, "gyro low-pass -3 dB, Hz (0: the BMI088's for rate_hz, 47 Hz at 400 Hz)"),
     "seed": (0, "noise and bias seed"),
-    "diagnostics_period_s": (1.0, "period of /diagnostics, s"),
+    "diagnostics_period_s": (1.0, f"period of {DIAGNOSTICS_TOPIC}, s"),
 }
 
 #: (lo excluded, hi, unit[, lo included]) of the numeric parameters

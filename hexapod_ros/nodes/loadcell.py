@@ -39,8 +39,8 @@ from std_srvs.srv import Trigger
 
 from hexapod_ros.app.loadcell_monitor import LoadcellMonitor
 from hexapod_ros.app.tare_guard import TareGuard, TareRefused
-from hexapod_ros.contract import (GAUGE_CHANNELS, GAUGE_UNITS, RAW_TOPIC, SATURATION_CHANNELS, SATURATION_TOPIC,
-                                  SATURATION_UNITS, SETPOINT_CHANNELS, SETPOINT_TOPIC, SETPOINT_UNITS,
+from hexapod_ros.contract import (DIAGNOSTICS_TOPIC, GAUGE_CHANNELS, GAUGE_UNITS, RAW_TOPIC, SATURATION_CHANNELS,
+                                  SATURATION_TOPIC, SATURATION_UNITS, SETPOINT_CHANNELS, SETPOINT_TOPIC, SETPOINT_UNITS,
                                   WRENCH_CHANNELS, WRENCH_FRAME, WRENCH_TOPIC, WRENCH_UNITS)
 from hexapod_ros.core.block_mean import BlockMean
 from hexapod_ros.io.ati_cal import load_loadcell_config
@@ -53,7 +53,7 @@ __all__ = ["LoadcellNode", "main", "PARAMETERS", "WRENCH_TOPIC", "SATURATION_TOP
 PARAMETERS = {
     "config_file": ("", "loadcell YAML ('' = config/loadcell.yaml): calibration file, tool transform, sign, "
                         "saturation margin, viewer decimation, tare options"),
-    "diagnostics_period_s": (1.0, "period of /diagnostics, s (more than 0, at most 3600)"),
+    "diagnostics_period_s": (1.0, f"period of {DIAGNOSTICS_TOPIC}, s (more than 0, at most 3600)"),
 }
 
 

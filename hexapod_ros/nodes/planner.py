@@ -26,8 +26,8 @@ from std_msgs.msg import String
 
 from hexapod_ros.app.plan_requests import MODE_NAMES, PlanRequests
 from hexapod_ros.app.planning import TRAJECTORY, PlannerConfigError, configure_planner
-from hexapod_ros.contract import (ACTUATOR_CHANNELS, ACTUATOR_TRAJECTORY_TOPIC, BRIDGE_STATUS_TOPIC, FEEDBACK_TOPIC,
-                                  SETPOINT_CHANNELS, SETPOINT_FRAME, SETPOINT_TOPIC, SETPOINT_UNITS)
+from hexapod_ros.contract import (ACTUATOR_CHANNELS, ACTUATOR_TRAJECTORY_TOPIC, BRIDGE_STATUS_TOPIC, DIAGNOSTICS_TOPIC,
+                                  FEEDBACK_TOPIC, SETPOINT_CHANNELS, SETPOINT_FRAME, SETPOINT_TOPIC, SETPOINT_UNITS)
 from hexapod_ros.io.config import ConfigError
 from hexapod_ros.nodes.common import (Diagnostics, ParameterError, SampleBlockError, as_float64_array,
                                       declare_parameters, make_sample_block, parse_sample_block, qos, run_node,
@@ -40,11 +40,11 @@ PARAMETERS = {
     "setup_file": ("", "set-up YAML of the data contract (motion_datum_in_platform, payload); "
                        "'' = motion datum at the platform origin, no payload"),
     "sample_rate": (1000.0, "Hz, sample rate of the TARGET/SEQUENCE moves the planner builds (> 0)"),
-    "block_size": (100, "samples per SampleBlock on /hexapod/setpoint (>= 1)"),
+    "block_size": (100, f"samples per SampleBlock on {SETPOINT_TOPIC} (>= 1)"),
     "start_delay_s": (0.5, "s, a plan's sample 0 is due this long after acceptance (>= 0)"),
     "pace_setpoints": (True, "publish each setpoint block when it falls due (false: all at once on acceptance)"),
     "use_clearance": (True, "check the U-joint yoke clearance (lookup table, cached on disk; first build ~30 s)"),
-    "diagnostics_period_s": (1.0, "s, period of the /diagnostics status (> 0)"),
+    "diagnostics_period_s": (1.0, f"s, period of the {DIAGNOSTICS_TOPIC} status (> 0)"),
 }
 
 

@@ -27,6 +27,7 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from hexapod_ros.contract import DIAGNOSTICS_TOPIC
 from hexapod_ros.io.config import ConfigError, check_ranges
 from hexapod_ros.io.recording_session import RecordingSession, TopicRecord, oserror_text
 from hexapod_ros.nodes.bag_qos import import_message_type, subscription_qos
@@ -43,7 +44,7 @@ PARAMETERS = {
     "bag": ("", "output bag directory (must not exist)"),
     "queue_depth": (1000, "subscription history depth (keep last; at least the publishers' depth is used)"),
     "discovery_period_s": (0.2, "s, how often the graph is polled for the topics still without a publisher"),
-    "diagnostics_period_s": (1.0, "s, period of /diagnostics (> 0)"),
+    "diagnostics_period_s": (1.0, f"s, period of {DIAGNOSTICS_TOPIC} (> 0)"),
     "chunk_period_s": (0.5, "s: an MCAP chunk is closed and flushed to the OS at most this long after its first "
                             "message (what a SIGKILL can lose)"),
     "chunk_bytes": (1 << 20, "bytes: an MCAP chunk is closed when it grows past this size"),

@@ -23,7 +23,7 @@ from std_srvs.srv import Trigger
 
 from hexapod_ros.app.campaign import load_campaign
 from hexapod_ros.app.campaign_loop import RunnerError
-from hexapod_ros.contract import EVENTS, SATURATION_TOPIC
+from hexapod_ros.contract import DIAGNOSTICS_TOPIC, EVENTS, SATURATION_TOPIC
 from hexapod_ros.io.disk_space import DiskSpaceError
 from hexapod_ros.nodes.campaign_graph import CampaignRunner
 from hexapod_ros.nodes.common import Diagnostics, ParameterError, declare_parameters, qos, run_node
@@ -36,7 +36,7 @@ PARAMETERS = {
     "experiments": ([-1], "experiment indices to run ([-1] = all)"),
     "home_before_run": (False, "call the bridge's ~/home before the first experiment (fake hardware)"),
     "abort_on_saturation": (True, "abort an experiment on a saturated load-cell sample (else record through it)"),
-    "diagnostics_timeout_s": (10.0, "s without /diagnostics from a watched node that aborts an experiment"),
+    "diagnostics_timeout_s": (10.0, f"s without {DIAGNOSTICS_TOPIC} from a watched node that aborts an experiment"),
     "diagnostics_period_s": (1.0, "s"),
 }
 
@@ -92,8 +92,8 @@ class RunnerNode(CampaignRunner):
         """Free space at the recorder's bag (from its diagnostics) against the campaign's expected size."""
         d = self.watcher.diagnostics_of("recorder")
         if d is None or not d[2].get("bag"):
-            self._say("", "progress", "warning: the recorder's bag is unknown (no /diagnostics): free space not "
-                                      "checked")
+            self._say("", "progress",
+                      f"warning: the recorder's bag is unknown (no {DIAGNOSTICS_TOPIC}): free space not checked")
             return
         try:
             self.campaign.check_free_space(d[2]["bag"])

@@ -21,8 +21,8 @@ from rclpy.node import Node
 from std_msgs.msg import String
 
 from hexapod_ros.app.sysid_job import JobResult, LiveBuffer, SysidJob, check_job_parameters
-from hexapod_ros.contract import (EVENT_TOPIC, EVENT_TYPE, SAMPLE_BLOCK_TYPE, SETPOINT_TOPIC, SETUP_TOPIC, STRING_TYPE,
-                                  WRENCH_TOPIC)
+from hexapod_ros.contract import (DIAGNOSTICS_TOPIC, EVENT_TOPIC, EVENT_TYPE, SAMPLE_BLOCK_TYPE, SETPOINT_TOPIC,
+                                  SETUP_TOPIC, STRING_TYPE, WRENCH_TOPIC)
 from hexapod_ros.io.config import ConfigError
 from hexapod_ros.nodes.common import (Diagnostics, ParameterError, declare_parameters, latched_qos, qos, run_node,
                                       stream_qos)
@@ -32,11 +32,11 @@ __all__ = ["SysidNode", "main", "PARAMETERS"]
 PARAMETERS = {
     "bag": ("", "bag directory or .mcap to identify at start ('' = wait for ~/identify requests)"),
     "out_dir": ("", "output directory ('' = <bag>_identification next to the bag)"),
-    "setup_file": ("", "set-up YAML overriding the bag's /hexapod/setup ('' = use the bag's)"),
+    "setup_file": ("", f"set-up YAML overriding the bag's {SETUP_TOPIC} ('' = use the bag's)"),
     "delay": ("auto", "pure delay: auto (estimate from the phase), none, or seconds to remove"),
     "input": ("", "motion input: commanded, measured or imu ('' = measured where the bag has it, else commanded)"),
     "plots": (True, "write the PNG plots next to identification.json"),
-    "diagnostics_period_s": (1.0, "s, period of /diagnostics (> 0)"),
+    "diagnostics_period_s": (1.0, f"s, period of {DIAGNOSTICS_TOPIC} (> 0)"),
     "live": (False, "buffer the contract's topics from the graph (live or hexapod-replay) for bag 'live'"),
     "live_idle_s": (0.0, "live: identify on its own this long after the last END with no new START (0 = only on "
                          "request)"),

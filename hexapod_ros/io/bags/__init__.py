@@ -13,15 +13,11 @@ No ROS graph is needed: bags are rosbag2 directories (``metadata.yaml`` + one ``
 - :mod:`.segments`: :func:`segment_experiments` -> :class:`ExperimentRecord` s, the streams sliced TRIGGER to END.
 
 Errors are :class:`BagError` (a ``ValueError``) naming the bag and what is wrong; problems the data survive
-(gaps, a timing disagreement, an aborted experiment) are warnings in ``Recording.warnings``.
+(gaps, a timing disagreement, an aborted experiment) are warnings in ``Recording.warnings``. The contract's names
+(topics, types, channels) are in :mod:`hexapod_ros.contract`.
 """
 from __future__ import annotations
 
-from hexapod_ros.contract import (  # noqa: F401  (re-exported for now: the bag API's contract names)
-    ABORT, ACTUATOR_TRAJECTORY_TYPE, CONTRACT_TOPICS, END, EVENT_TOPIC, EVENT_TYPE, IMU_FRAME, IMU_TOPIC, IMU_TYPE,
-    KIND_NAMES, MEASURED_POSE_TOPIC, REQUIRED_DESIGN_KEYS, SAMPLE_BLOCK_TYPE, SATURATION_TOPIC, SETPOINT_CHANNELS,
-    SETPOINT_FRAME, SETPOINT_TOPIC, SETPOINT_UNITS, SETUP_TOPIC, START, STRING_TYPE, TRIGGER, TRIGGER_EDGE_TOPIC,
-    TRIGGER_EDGE_TYPE, WRENCH_CHANNELS, WRENCH_FRAME, WRENCH_TOPIC, WRENCH_UNITS)
 from hexapod_ros.io.bags import codec as _codec
 from hexapod_ros.io.bags.codec import decode_sample_block, encode_sample_block, sample_block_info
 from hexapod_ros.io.bags.errors import BagError
@@ -40,10 +36,4 @@ __all__ = [
     "segment_experiments", "typestore", "msg_dir", "encode_sample_block", "decode_sample_block", "sample_block_info",
     "McapScan", "ScannedReader", "scan_mcap", "open_reader", "recover_bag", "TriggerEdge", "ImuStream", "ImuSlice",
     "IMU_IRREGULAR_SHARE", "MAX_WARNINGS_PER_KIND",
-    # contract names, re-exported for now (import them from hexapod_ros.contract)
-    "SETUP_TOPIC", "EVENT_TOPIC", "SETPOINT_TOPIC", "WRENCH_TOPIC", "CONTRACT_TOPICS",
-    "SETPOINT_CHANNELS", "SETPOINT_UNITS", "SETPOINT_FRAME", "WRENCH_CHANNELS", "WRENCH_UNITS", "WRENCH_FRAME",
-    "START", "TRIGGER", "END", "ABORT", "KIND_NAMES", "STRING_TYPE", "EVENT_TYPE", "SAMPLE_BLOCK_TYPE",
-    "ACTUATOR_TRAJECTORY_TYPE", "REQUIRED_DESIGN_KEYS", "SATURATION_TOPIC", "TRIGGER_EDGE_TOPIC",
-    "MEASURED_POSE_TOPIC", "IMU_TOPIC", "IMU_FRAME", "TRIGGER_EDGE_TYPE", "IMU_TYPE",
 ]
