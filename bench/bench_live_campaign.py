@@ -32,7 +32,7 @@ import time
 from pathlib import Path
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-os.environ.setdefault("ROS_DOMAIN_ID", "81")
+os.environ["ROS_DOMAIN_ID"] = "81"  # its own domain, whatever scripts/env.sh exported (42)
 
 import numpy as np  # noqa: E402
 

@@ -8,5 +8,10 @@ cd "$ROOT"
 bash scripts/bootstrap.sh
 # shellcheck source=scripts/env.sh
 source scripts/env.sh
-echo "test: one DDS domain per test module in 100-199 (test/dds_domain.py), ROS_DOMAIN_ID=$ROS_DOMAIN_ID outside them, ROS_AUTOMATIC_DISCOVERY_RANGE=$ROS_AUTOMATIC_DISCOVERY_RANGE RMW_IMPLEMENTATION=$RMW_IMPLEMENTATION" >&2
-exec "$HEXAPOD_VENV/bin/python" -m pytest -q -m "" test/ "$@"
+echo "test: one DDS domain per test module in 1-101 (test/dds_domain.py), ROS_DOMAIN_ID=$ROS_DOMAIN_ID outside them, ROS_AUTOMATIC_DISCOVERY_RANGE=$ROS_AUTOMATIC_DISCOVERY_RANGE RMW_IMPLEMENTATION=$RMW_IMPLEMENTATION" >&2
+SELECT=(-m "")
+if [[ "${1:-}" == "--fast" ]]; then  # the fast subset: what plain pytest runs (setup.cfg's addopts)
+    SELECT=()
+    shift
+fi
+exec "$HEXAPOD_VENV/bin/python" -m pytest -q "${SELECT[@]}" test/ "$@"

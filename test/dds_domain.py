@@ -6,8 +6,9 @@ domain_id=domain_id())``, its subprocesses get ``env=ros_env()``. While the leas
 ``os.environ`` is the module's domain too (restored afterwards), for the project's own ``main()`` functions run in the
 test's process, which call ``rclpy.init(args)`` and so read the environment.
 
-The domain is derived from the module's name (:func:`preferred_domain`, in 100-199: clear of scripts/env.sh's default
-42 and of the 70-79 that the project's sessions use by hand) and reserved with an exclusive ``flock`` on
+The domain is derived from the module's name (:func:`preferred_domain`, one of :data:`DOMAINS`: within the 0-101
+that ROS 2's "About Domain ID" calls safe on Linux (higher ones can meet the ephemeral ports), clear of scripts/env.sh's
+default 42 and of the 60-89 that the benchmarks and people at the machine use by hand) and reserved with an exclusive ``flock`` on
 ``<tmp>/hexapod_ros_dds/<domain>.lock``: a domain that this run has used already, or that another process holds (a
 concurrent suite), is skipped for the next free one. The lock goes with the process, however it ends.
 """
@@ -19,7 +20,8 @@ import tempfile
 import zlib
 from pathlib import Path
 
-DOMAIN_FIRST, DOMAIN_COUNT = 100, 100          # domains 100..199
+#: the domains the tests lease: 1-101 but 42 and 60-89
+DOMAINS = tuple(d for d in range(1, 102) if d != 42 and not 60 <= d <= 89)
 LOCK_DIR = Path(tempfile.gettempdir()) / "hexapod_ros_dds"
 
 _used: set = set()                             # every domain this process has leased (never handed out twice)
@@ -27,8 +29,8 @@ _current: "DomainLease | None" = None
 
 
 def preferred_domain(name: str) -> int:
-    """The domain a module named ``name`` gets when nothing else holds it: a stable hash into 100-199."""
-    return DOMAIN_FIRST + zlib.crc32(name.encode()) % DOMAIN_COUNT
+    """The domain a module named ``name`` gets when nothing else holds it: a stable hash into :data:`DOMAINS`."""
+    return DOMAINS[zlib.crc32(name.encode()) % len(DOMAINS)]
 
 
 def _try_lock(domain: int):
@@ -56,9 +58,9 @@ class DomainLease:
         self._saved_env: dict = {}
 
     def _lease_one(self) -> int:
-        start = preferred_domain(self.name) - DOMAIN_FIRST
-        for k in range(DOMAIN_COUNT):
-            d = DOMAIN_FIRST + (start + k) % DOMAIN_COUNT
+        start = DOMAINS.index(preferred_domain(self.name))
+        for k in range(len(DOMAINS)):
+            d = DOMAINS[(start + k) % len(DOMAINS)]
             if d in _used:
                 continue
             fd = _try_lock(d)
@@ -67,7 +69,7 @@ class DomainLease:
                 self.ids.append(d)
                 self._fds.append(fd)
                 return d
-        raise RuntimeError(f"no free DDS domain in {DOMAIN_FIRST}-{DOMAIN_FIRST + DOMAIN_COUNT - 1} for {self.name} "
+        raise RuntimeError(f"no free DDS domain among the {len(DOMAINS)} of DOMAINS for {self.name} "
                            f"(this run used {len(_used)}; see the locks in {LOCK_DIR})")
 
     @property

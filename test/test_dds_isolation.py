@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 import dds_domain
-from dds_domain import DOMAIN_COUNT, DOMAIN_FIRST, DomainLease, preferred_domain
+from dds_domain import DOMAINS, DomainLease, preferred_domain
 
 HERE = Path(__file__).resolve().parent
 
@@ -81,8 +81,8 @@ class _Suite:
 def test_the_module_domain_is_a_stable_hash_clear_of_the_hand_picked_ones():
     names = [f"test_{k}" for k in range(300)]
     got = {n: preferred_domain(n) for n in names}
-    assert all(DOMAIN_FIRST <= d < DOMAIN_FIRST + DOMAIN_COUNT for d in got.values())
-    assert not {42, *range(70, 80)} & set(range(DOMAIN_FIRST, DOMAIN_FIRST + DOMAIN_COUNT))
+    assert all(d in DOMAINS for d in got.values())
+    assert not {42, *range(60, 90)} & set(DOMAINS) and max(DOMAINS) <= 101
     assert got == {n: preferred_domain(n) for n in names}          # no PYTHONHASHSEED in it: the same every run
     assert len(set(got.values())) > 90                              # spread over the range
 

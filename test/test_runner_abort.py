@@ -139,9 +139,14 @@ def test_a_saturated_load_cell_aborts_or_is_recorded_and_left_out(design, tmp_pa
         runner, daq = g["runner"], g["daq"]
         worker, result = _run_in_thread(runner, path, dj)
         assert wait_for(lambda: _triggered(runner), 60.0)
-        time.sleep(1.6)  # ramp-in (1 s), then into period 0
+        # 0.2 s into period 0 (after the 1 s ramp-in) by the DAQ's own sample clock, counted from the trigger edge
+        # its counter located: the bridge says "triggered" before sample 0 is due, so a wall-clock sleep after it
+        # landed in the ramp-in or in period 0 as the host's load had it
+        assert wait_for(lambda: daq.monitor.matcher.last_edge_index is not None, 30.0)
+        at = lambda s: daq.monitor.matcher.last_edge_index + int(s * daq.sample_rate)  # noqa: E731
+        assert wait_for(lambda: (daq.monitor.gaps.next_index or 0) >= at(1.2), 30.0)
         daq.backend.gauge_offset_v[2] = 20.0
-        time.sleep(0.3)
+        assert wait_for(lambda: daq.monitor.gaps.next_index >= at(1.5), 10.0)
         daq.backend.gauge_offset_v[2] = 0.0
         # the default runner would have aborted on it
         assert runner._abort_on_saturation is False and runner.fault() is None

@@ -13,7 +13,7 @@ from typing import Any, Mapping, Sequence
 
 import yaml
 
-__all__ = ["ConfigError", "Section", "load_yaml", "read_text", "nearest", "config_dir", "check_ranges",
+__all__ = ["ConfigError", "Section", "load_yaml", "parse_yaml", "read_text", "nearest", "config_dir", "check_ranges",
            "MAX_TEXT_BYTES"]
 
 #: Largest text file read (set-ups, configs, designs, models, CSVs): far above any real one (the largest shipped
@@ -85,16 +85,21 @@ def nearest(key: str, known) -> str:
     return f" (did you mean '{close[0]}'?)" if close else ""
 
 
+def parse_yaml(text: str, where: str):
+    """The YAML document of ``text``; malformed YAML raises :class:`ConfigError` naming ``where``, line and column."""
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        at = f" (line {mark.line + 1}, column {mark.column + 1})" if mark else ""
+        raise ConfigError(f"{where}: malformed YAML{at}: {getattr(exc, 'problem', None) or exc}") from None
+
+
 def load_yaml(path: str | Path) -> "Section":
     """Load a YAML mapping from ``path`` as a :class:`Section`, with errors naming the file."""
     path = Path(path)
     text = read_text(path)
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark else ""
-        raise ConfigError(f"{path}: malformed YAML{where}: {getattr(exc, 'problem', exc)}") from exc
+    data = parse_yaml(text, str(path))
     if not isinstance(data, Mapping):
         raise ConfigError(f"{path}: expected a mapping at the top level, got {type(data).__name__}")
     return Section(data, str(path), "")

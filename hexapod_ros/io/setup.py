@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from hexapod_ros.io.config import ConfigError, Section, read_text
+from hexapod_ros.io.config import ConfigError, Section, parse_yaml, read_text
 from hexapod_ros.core.dynamics import GRAVITY, Payload
 
 __all__ = ["Setup", "parse_setup", "load_setup", "default_setup_text", "check_setup_matches", "SETUP_KEYS",
@@ -124,12 +124,7 @@ def _ranged(s: Section, key: str, name: str, **sign) -> float:
 
 def parse_setup(text: str, where: str = "set-up YAML") -> Setup:
     """Validate a set-up YAML (see the module docstring); errors name ``where`` and the key."""
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        at = f" (line {mark.line + 1}, column {mark.column + 1})" if mark else ""
-        raise ConfigError(f"{where}: malformed YAML{at}: {getattr(exc, 'problem', None) or exc}") from None
+    doc = parse_yaml(text, where)
     s = Section(doc if doc is not None else {}, where)
     s.check_unknown(SETUP_KEYS)
     for key in METADATA_KEYS:
