@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Bring the environment up to date, then run the WHOLE test suite: scripts/test.sh [pytest args...]
+# Bring the environment up to date, then run the WHOLE test suite (no arguments), the fast subset (--fast), or a
+# piece of it (pytest arguments): scripts/test.sh [--fast] [pytest args...]
 # setup.cfg's addopts make plain `pytest` the fast subset (-m "not slow"); -m "" here selects every test again, and a
 # -m among the arguments comes later and wins (e.g. `scripts/test.sh -m "not slow"`, `scripts/test.sh -m dds`).
 set -euo pipefail
@@ -9,9 +10,29 @@ bash scripts/bootstrap.sh
 # shellcheck source=scripts/env.sh
 source scripts/env.sh
 echo "test: one DDS domain per test module in 1-101 (test/dds_domain.py), ROS_DOMAIN_ID=$ROS_DOMAIN_ID outside them, ROS_AUTOMATIC_DISCOVERY_RANGE=$ROS_AUTOMATIC_DISCOVERY_RANGE RMW_IMPLEMENTATION=$RMW_IMPLEMENTATION" >&2
-SELECT=(-m "")
+PYTEST=("$HEXAPOD_VENV/bin/python" -m pytest -q -p no:cacheprovider)
 if [[ "${1:-}" == "--fast" ]]; then  # the fast subset: what plain pytest runs (setup.cfg's addopts)
-    SELECT=()
     shift
+    exec "${PYTEST[@]}" test/ "$@"
 fi
-exec "$HEXAPOD_VENV/bin/python" -m pytest -q "${SELECT[@]}" test/ "$@"
+if [[ $# -gt 0 ]]; then  # a piece of the suite: every marker selected unless the arguments give a -m
+    exec "${PYTEST[@]}" -m "" test/ "$@"
+fi
+# The whole suite in three groups, so that the launch-free tests (CPU-bound) run beside the DDS tests (mostly
+# waiting on the fake rig's real time) and the realtime ones (CPU hogs of their own, wall-clock bounds) run alone:
+# the same tests as one `pytest -m ""`, in less wall time on two cores. Each test module keeps its own DDS domain.
+LOG="$(mktemp -t hexapod_launch_free.XXXXXX)"
+trap 'rm -f "$LOG"' EXIT
+t0=$SECONDS
+"${PYTEST[@]}" -m "not dds and not realtime" test/ >"$LOG" 2>&1 &
+free_pid=$!
+status=0
+echo "test: DDS tests (beside the launch-free ones)" >&2
+"${PYTEST[@]}" -m "dds and not realtime" test/ || status=1
+wait "$free_pid" || status=1
+echo "test: launch-free tests" >&2
+cat "$LOG"
+echo "test: realtime tests (alone)" >&2
+"${PYTEST[@]}" -m "realtime" test/ || status=1
+echo "test: the whole suite took $((SECONDS - t0)) s; $([[ $status == 0 ]] && echo passed || echo FAILED)" >&2
+exit "$status"

@@ -84,7 +84,7 @@ def test_the_module_domain_is_a_stable_hash_clear_of_the_hand_picked_ones():
     assert all(d in DOMAINS for d in got.values())
     assert not {42, *range(60, 90)} & set(DOMAINS) and max(DOMAINS) <= 101
     assert got == {n: preferred_domain(n) for n in names}          # no PYTHONHASHSEED in it: the same every run
-    assert len(set(got.values())) > 90                              # spread over the range
+    assert len(set(got.values())) > 0.9 * len(DOMAINS)             # spread over the range
 
 
 def test_a_domain_held_elsewhere_or_used_before_in_this_run_is_skipped(monkeypatch, tmp_path):

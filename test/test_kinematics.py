@@ -210,10 +210,13 @@ def test_actuator_rates_against_finite_differences(hexapod, ref, u, dz):
     L, Ld, Ldd = K.actuator_rates(datum, p0, v, a)
     # the pose path p(t) = p0 + v t + a t^2 / 2 through the reference lengths (base frame)
     h = 1e-4
-    Ls = [ref.lengths(hexapod, p0 + v * t + 0.5 * a * t * t, [0, 0, dz])[0] for t in (-h, 0.0, h)]
-    np.testing.assert_allclose(L[0], Ls[1], atol=1e-13)
-    np.testing.assert_allclose(Ld[0], (Ls[2] - Ls[0]) / (2 * h), rtol=0, atol=1e-7)
-    np.testing.assert_allclose(Ldd[0], (Ls[2] - 2 * Ls[1] + Ls[0]) / h ** 2, rtol=0, atol=2e-5)
+    Lm2, Lm1, L0, Lp1, Lp2 = [ref.lengths(hexapod, p0 + v * t + 0.5 * a * t * t, [0, 0, dz])[0]
+                              for t in (-2 * h, -h, 0.0, h, 2 * h)]
+    np.testing.assert_allclose(L[0], L0, atol=1e-13)
+    # the rate by the fourth-order central difference: the second-order one's error, h^2 / 6 times the third
+    # derivative, reached 1e-7 (the tolerance) at 1 m/s and 8 rad/s^2 in a hypothesis example
+    np.testing.assert_allclose(Ld[0], (Lm2 - 8 * Lm1 + 8 * Lp1 - Lp2) / (12 * h), rtol=0, atol=1e-7)
+    np.testing.assert_allclose(Ldd[0], (Lp1 - 2 * L0 + Lm1) / h ** 2, rtol=0, atol=2e-5)
 
 
 @settings(max_examples=40, deadline=None)

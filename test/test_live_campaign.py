@@ -144,9 +144,12 @@ def test_a_tracked_campaign_records_the_camera_and_reports_it(short_design, tmp_
     assert run([str(short_design), "--bag", str(bag), "--fake", "--track", "--experiments", "0", "--quiet"]) == 0
     rec = read_bag(bag)
     poses = rec.streams["/camera_tracker/platform_pose"]
-    assert poses.data.shape[0] >= 40  # 5 frames/s over the 17 s experiment and the tare
+    # the synthetic camera offers 5 frames/s over the 17 s experiment and the tare (about 90); the tracker takes the
+    # newest frame when it is free, as with a real camera, so how many it tracks depends on the CPU the graph's seven
+    # processes leave it on two cores: 28 to 45 here on a quiet machine (the poses' times come from the frames)
+    assert poses.data.shape[0] >= 20
     doc = json.loads((tmp_path / "tracked.bag.tracking" / "tracking.json").read_text())
-    assert doc["samples"] >= 40
+    assert doc["samples"] >= 20
     # the tracked platform follows the command to within the 41.1 ms lag of the fake controller: a few mm at most
     assert 0.05 < doc["rmse_translation_mm"] < 5.0 and doc["rmse_rotation_deg"] < 0.5, doc["rmse_translation_mm"]
     assert (tmp_path / "tracked.bag.tracking" / "tracking.png").read_bytes()[:4] == b"\x89PNG"
