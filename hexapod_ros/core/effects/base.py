@@ -14,7 +14,7 @@ import numpy as np
 from hexapod_ros.core.effects.steady_state import chi2
 from hexapod_ros.core.twin import TwinModel
 
-__all__ = ["Effect", "Term", "model_of", "grid_start"]
+__all__ = ["Effect", "ScalarEffect", "Term", "model_of", "grid_start"]
 
 
 @dataclass(frozen=True)
@@ -36,6 +36,8 @@ class Effect:
 
     #: the effect is part of the load cell's reading (:meth:`unread` inverts it)
     corrects_wrench = False
+    #: the contract's key of a vector effect's parameters (``{key: [values]}``); None: the subclass says
+    contract_key = None
 
     @property
     def size(self) -> int:
@@ -68,11 +70,15 @@ class Effect:
 
     def contract_form(self, th: list, sd: list) -> tuple[dict, dict]:
         """(parameters, uncertainty) from the values and standard deviations (None where undetermined)."""
-        raise KeyError(self.name)
+        if self.contract_key is None:
+            raise KeyError(self.name)
+        return {self.contract_key: th}, {self.contract_key: sd}
 
     def raw_parameters(self, params: dict) -> list:
         """The values of a model file's ``params`` in the order of :attr:`labels` (None: undetermined)."""
-        raise KeyError(self.name)
+        if self.contract_key is None:
+            raise KeyError(self.name)
+        return list(params[self.contract_key])
 
     def theta_from_json(self, params: dict) -> np.ndarray:
         """The inverse of :meth:`parameters_json` (a model file's entry); None becomes the null value."""
@@ -128,6 +134,25 @@ class Effect:
         """Options of :func:`hexapod_ros.app.identification.identify` that take the effect out (default none)."""
         return {}
 
+
+
+@dataclass(frozen=True)
+class ScalarEffect(Effect):
+    """An effect of one non-negative parameter, named ``labels[0]`` in the contract and carried by the twin as
+    the number ``field_name`` (a delay, a time constant)."""
+
+    def apply(self, model: TwinModel, theta) -> TwinModel:
+        th = np.asarray(theta, dtype=float)
+        return model.with_effects(**{self.field_name: max(0.0, float(th[0]))})
+
+    def from_model(self, model: TwinModel) -> np.ndarray:
+        return np.array([getattr(model, self.field_name)])
+
+    def contract_form(self, th, sd):
+        return {self.labels[0]: th[0]}, {self.labels[0]: sd[0]}
+
+    def raw_parameters(self, params):
+        return [params[self.labels[0]]]
 
 @dataclass
 class Term:

@@ -36,13 +36,9 @@ class LoadcellGain(Effect):
     field_name: str = "loadcell_gain"
     what: str = "a channel of the load cell reads a constant fraction of the true value"
 
+    contract_key = "gain"
+
     corrects_wrench = True
-
-    def contract_form(self, th, sd):
-        return {"gain": th}, {"gain": sd}
-
-    def raw_parameters(self, params):
-        return list(params["gain"])
 
     def determinable(self, base, data, terms):
         # a channel whose simulated signal is buried in noise: its gain cannot be read; with a load coupling the

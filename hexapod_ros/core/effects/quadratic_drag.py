@@ -23,11 +23,7 @@ class QuadraticDrag(Effect):
     field_name: str = "quadratic_drag"
     what: str = "a viscous form drag f = -c |v| v on the translational DOFs of the datum"
 
-    def contract_form(self, th, sd):
-        return {"coefficients": th}, {"coefficients": sd}
-
-    def raw_parameters(self, params):
-        return list(params["coefficients"])
+    contract_key = "coefficients"
 
     def determinable(self, base, data, terms):
         """Only the translations some experiment moves."""

@@ -7,14 +7,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hexapod_ros.core.effects.base import Effect, grid_start
-from hexapod_ros.core.twin import TwinModel
+from hexapod_ros.core.effects.base import ScalarEffect, grid_start
 
 __all__ = ["ServoLag"]
 
 
 @dataclass(frozen=True)
-class ServoLag(Effect):
+class ServoLag(ScalarEffect):
     name: str = "servo_lag"
     labels: tuple = ("time_constant_s",)
     null: tuple = (0.0,)
@@ -23,19 +22,6 @@ class ServoLag(Effect):
     upper: tuple = (1.0,)
     field_name: str = "servo_time_constant_s"
     what: str = "the platform follows its command through a first-order lag"
-
-    def apply(self, model: TwinModel, theta) -> TwinModel:
-        th = np.asarray(theta, dtype=float)
-        return model.with_effects(servo_time_constant_s=max(0.0, float(th[0])))
-
-    def from_model(self, model: TwinModel) -> np.ndarray:
-        return np.array([model.servo_time_constant_s])
-
-    def contract_form(self, th, sd):
-        return {"time_constant_s": th[0]}, {"time_constant_s": sd[0]}
-
-    def raw_parameters(self, params):
-        return [params["time_constant_s"]]
 
     def start(self, base, data, fixed):
         return grid_start(self, base, data, fixed)

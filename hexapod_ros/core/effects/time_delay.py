@@ -4,17 +4,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
 from hexapod_ros.contract import WRENCH_CHANNELS as CHANNELS
-from hexapod_ros.core.effects.base import Effect, grid_start
-from hexapod_ros.core.twin import TwinModel
+from hexapod_ros.core.effects.base import ScalarEffect, grid_start
 
 __all__ = ["TimeDelay"]
 
 
 @dataclass(frozen=True)
-class TimeDelay(Effect):
+class TimeDelay(ScalarEffect):
     name: str = "time_delay"
     labels: tuple = ("delay_s",)
     null: tuple = (0.0,)
@@ -23,19 +20,6 @@ class TimeDelay(Effect):
     upper: tuple = (1.0,)
     field_name: str = "delay_s"
     what: str = "the platform moves a fixed time after it is commanded"
-
-    def apply(self, model: TwinModel, theta) -> TwinModel:
-        th = np.asarray(theta, dtype=float)
-        return model.with_effects(delay_s=max(0.0, float(th[0])))
-
-    def from_model(self, model: TwinModel) -> np.ndarray:
-        return np.array([model.delay_s])
-
-    def contract_form(self, th, sd):
-        return {"delay_s": th[0]}, {"delay_s": sd[0]}
-
-    def raw_parameters(self, params):
-        return [params["delay_s"]]
 
     def start(self, base, data, fixed):
         return grid_start(self, base, data, fixed)
