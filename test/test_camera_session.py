@@ -1,5 +1,8 @@
 """The camera tracker's session without ROS (app.camera_session), its files (io.camera_files) and the camera factory
 (hardware.camera.open_camera): rendered frames of the fake rig through a small camera, a fake clock in ns."""
+import threading
+import time
+
 import numpy as np
 import pytest
 import yaml
@@ -33,7 +36,8 @@ def truth():
 @pytest.fixture(scope="module")
 def renderer(truth):
     pose = {"T": np.eye(4)}
-    cam = SyntheticCamera(SPEC, CAM, truth.T_cam_in_base, truth.T_board_in_platform, lambda: pose["T"], noise=2.0)
+    cam = SyntheticCamera(SPEC, CAM, truth.T_cam_in_base, truth.T_board_in_platform, lambda t: pose["T"], noise=2.0,
+                          rate_hz=1000.0)
 
     def render(T_platform_in_base):
         pose["T"] = T_platform_in_base
@@ -53,6 +57,54 @@ def test_the_commanded_pose_is_the_last_sample_due():
     np.testing.assert_array_equal(c.at(20 * S), block[2])
     block[2] = -1.0  # the history keeps its own copy
     assert c.at(20 * S)[0] == 12.0
+
+
+def test_a_sample_due_exactly_at_a_time_is_the_one_commanded_then():
+    c = CommandedPoses()
+    block = np.arange(300 * 6, dtype=float).reshape(300, 6)
+    c.add(7, 3.0, block)  # period 333333333.3 ns: sample i due at 7 + round(i * 1e9 / 3)
+    for i in (1, 2, 100, 299):
+        np.testing.assert_array_equal(c.at(7 + round(i * 1e9 / 3.0)), block[i])
+        np.testing.assert_array_equal(c.at(7 + round(i * 1e9 / 3.0) - 1), block[i - 1])
+
+
+def test_waiting_for_a_command_that_is_due_but_still_on_its_way():
+    """The synthetic camera renders the pose commanded at its exposure even when that block arrives late (a starved
+    subscription): before, it rendered the last pose received, a stale one."""
+    c = CommandedPoses()
+    c.add(0, 1000.0, np.zeros((100, 6)))            # samples due up to 99 ms
+    late = np.full((100, 6), 0.01)
+    threading.Timer(0.2, c.add, (100_000_000, 1000.0, late)).start()
+    t = time.monotonic()
+    assert c.wait_for(150_000_000, timeout_s=5.0)   # due at 150 ms: in the block on its way
+    assert 0.15 < time.monotonic() - t < 2.0
+    np.testing.assert_array_equal(c.at(150_000_000), late[50])
+    t = time.monotonic()
+    assert not c.wait_for(5 * S, timeout_s=5.0)     # the stream ended long before: no wait
+    assert time.monotonic() - t < 0.1
+    t = time.monotonic()
+    assert not c.wait_for(900_000_000, timeout_s=0.2)  # the stream runs but nothing comes: the timeout
+    assert 0.15 < time.monotonic() - t < 1.0
+    assert not CommandedPoses().wait_for(S, timeout_s=5.0)  # nothing commanded yet: home, no wait
+
+
+def test_the_synthetic_camera_keeps_its_own_frame_clock(truth):
+    """Frame k is exposed at t0 + k / rate whenever the grab runs: the pose is sampled at that time, a late grab
+    gets the newest frame and the ones it missed are counted."""
+    now = {"t": 1_000_000_000}
+    asked = []
+    cam = SyntheticCamera(SPEC, CAM, truth.T_cam_in_base, truth.T_board_in_platform,
+                          lambda t: asked.append(t) or np.eye(4), rate_hz=10.0, clock=lambda: now["t"])
+    stamps = []
+    for t in (1_000_000_000, 1_150_000_000, 1_420_000_000, 1_430_000_000):
+        now["t"] = t
+        if t == 1_430_000_000:  # frame 5 (1.5 s) is still to come: the grab waits 70 ms for it
+            w = time.monotonic()
+        stamps.append(cam.grab()[0])
+    assert 0.05 < time.monotonic() - w < 1.0
+    assert stamps == [1_000_000_000, 1_100_000_000, 1_400_000_000, 1_500_000_000]
+    assert asked == stamps
+    assert cam.skipped == 2  # frames 2 and 3 (1.2 and 1.3 s) were exposed while nobody grabbed
 
 
 def test_the_commanded_platform_is_the_datum_pose_about_the_home(setup):
@@ -151,7 +203,7 @@ def test_open_camera_by_name(tmp_path, truth):
     (tmp_path / "a.png").write_bytes(b"")
     assert isinstance(open_camera("folder", str(tmp_path)), FolderCamera)
     cam = open_camera("synthetic", spec=SPEC, camera=CAM, T_cam_in_base=truth.T_cam_in_base,
-                      T_board_in_platform=truth.T_board_in_platform, pose_source=lambda: np.eye(4))
+                      T_board_in_platform=truth.T_board_in_platform, pose_source=lambda t: np.eye(4))
     assert isinstance(cam, SyntheticCamera)
 
 

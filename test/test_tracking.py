@@ -155,9 +155,23 @@ def test_camera_calibration_from_board_views():
         calibrate_camera(views[:3], SPEC)
 
 
+def test_rendering_only_the_board_window_loses_no_pixel(rays, monkeypatch):
+    """The renderer traces rays only where the board can show; the image is the one of tracing every pixel."""
+    import hexapod_ros.hardware.camera as camera
+    poses = [pose_to_matrix([0.01, -0.02, 0.55, 0.2, -0.3, 0.1]), pose_to_matrix([-0.15, 0.1, 0.4, 0.5, 0.4, 2.0]),
+             pose_to_matrix([0.0, 0.0, -0.5, 0, 0, 0]), pose_to_matrix([0.45, 0.0, 0.35, 0, 0.9, 0])]
+    windowed = [render_board(SPEC, CAM, T, rays=rays, noise=0.0) for T in poses]
+    h, w = rays[0].shape
+    monkeypatch.setattr(camera, "_board_window", lambda *a, **k: (slice(0, h), slice(0, w)))
+    for T, img in zip(poses, windowed):
+        np.testing.assert_array_equal(img, render_board(SPEC, CAM, T, rays=rays, noise=0.0))
+    assert windowed[0].std() > 20 and windowed[2].std() == 0  # the board seen; behind the camera, nothing
+
+
 def test_the_synthetic_camera_follows_the_platform(rays):
     pose = {"T": np.eye(4)}
-    cam = SyntheticCamera(SPEC, CAM, T_CAM_IN_BASE, T_BOARD_IN_PLATFORM, lambda: pose["T"], seed=1)
+    cam = SyntheticCamera(SPEC, CAM, T_CAM_IN_BASE, T_BOARD_IN_PLATFORM, lambda t: pose["T"], seed=1,
+                          rate_hz=1000.0)
     cam.rays = rays
     _, a = cam.grab()
     pose["T"] = pose_to_matrix([0.02, 0, 0, 0, 0, 0])
@@ -245,5 +259,23 @@ def test_the_tracking_report_compares_tracked_with_commanded(tmp_path, capsys):
     assert doc["samples"] == t_cam.size
     assert doc["rmse_translation_mm"] == pytest.approx(1.0, abs=0.01) and doc["rmse_rotation_deg"] < 1e-6
     assert (tmp_path / "rep" / "tracking.png").read_bytes()[:4] == b"\x89PNG"
+    assert abs(doc["lag_ms"]) < 1.0 and doc["rmse_translation_after_lag_mm"] == pytest.approx(1.0, abs=0.01)
+    # the platform 37 ms behind the command: the raw RMSE is the lag times the speed, the lag is found and, once it
+    # is out, the 1 mm offset is what is left
+    lagged = np.stack([np.interp(t_cam - 0.037, t, sp[:, c]) for c in range(6)], axis=1)
+    late = np.array([matrix_to_pose(commanded_platform_pose(setup.platform_home_in_base,
+                                                            setup.motion_datum_in_platform, x)) for x in lagged])
+    late[:, 1] += 0.001
+    with bags.BagWriter(tmp_path / "late") as w:
+        w.write_setup(setup.text, t0 - 10**9)
+        w.write_blocks(C.SETPOINT_TOPIC, t0, 1000.0, C.SETPOINT_CHANNELS, C.SETPOINT_UNITS, "base", sp)
+        for k, (tc, x) in enumerate(zip(t_cam, late)):
+            w.write_block("/camera_tracker/platform_pose", t0 + int(round(tc * 1e9)), 20.0,
+                          C.SETPOINT_CHANNELS, C.SETPOINT_UNITS, "base", k, x[None])
+    assert track(["report", str(tmp_path / "late"), "--out", str(tmp_path / "rep3")]) == 0
+    doc = json.loads((tmp_path / "rep3" / "tracking.json").read_text())
+    assert doc["rmse_translation_mm"] > 1.5
+    assert doc["lag_ms"] == pytest.approx(37.0, abs=0.5)
+    assert doc["rmse_translation_after_lag_mm"] == pytest.approx(1.0, abs=0.02)
     assert track(["report", str(tmp_path / "none"), "--out", str(tmp_path / "rep2")]) == 2
     assert "no /camera_tracker/platform_pose in the bag" in capsys.readouterr().err

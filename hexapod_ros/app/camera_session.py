@@ -32,27 +32,51 @@ def commanded_platform_in_base(setup, datum_pose) -> np.ndarray:
 
 
 class CommandedPoses:
-    """The commanded datum poses of the setpoint stream, each with the time it is due (the last ``maxlen``)."""
+    """The commanded datum poses of the setpoint stream, block by block, each sample with the time it is due (the
+    last ``maxlen`` blocks). :meth:`wait_for` lets a reader wait for a block that is due but still on its way."""
 
-    def __init__(self, maxlen: int = 20000):
-        self._lock = threading.Lock()
-        self._poses: deque = deque(maxlen=maxlen)  # (due_ns, datum pose (6,))
+    def __init__(self, maxlen: int = 2000):
+        self._cond = threading.Condition()
+        self._blocks: deque = deque(maxlen=maxlen)  # (t0_ns, period_ns, poses (N, 6))
 
     def add(self, t0_ns: int, sample_rate: float, poses) -> None:
         """A block of poses (N, 6), sample 0 due at ``t0_ns``."""
-        with self._lock:
-            for i, row in enumerate(poses):
-                self._poses.append((t0_ns + int(round(i * 1e9 / sample_rate)), row.copy()))
+        poses = np.array(poses, dtype=float).reshape(-1, 6)
+        if poses.shape[0] == 0:
+            return
+        with self._cond:
+            self._blocks.append((int(t0_ns), 1e9 / sample_rate, poses))
+            self._cond.notify_all()
+
+    def last_due_ns(self) -> int | None:
+        """When the last sample received is due (None before any)."""
+        with self._cond:
+            if not self._blocks:
+                return None
+            t0, period, poses = self._blocks[-1]
+            return t0 + int(round((poses.shape[0] - 1) * period))
+
+    def wait_for(self, t_ns: int, timeout_s: float, stream_gap_s: float = 1.0) -> bool:
+        """Wait (at most ``timeout_s``) until a sample due at or after ``t_ns`` has arrived, while the stream runs
+        (its last sample is due less than ``stream_gap_s`` before ``t_ns``); True when ``t_ns`` is covered."""
+        def covered_or_idle():
+            last = self.last_due_ns()
+            return last is None or last >= t_ns or last < t_ns - stream_gap_s * 1e9
+        with self._cond:
+            self._cond.wait_for(covered_or_idle, timeout=timeout_s)
+        last = self.last_due_ns()
+        return last is not None and last >= t_ns
 
     def at(self, t_ns: int) -> np.ndarray:
         """The datum pose commanded at ``t_ns`` (the last sample due by then), or home before any command."""
-        with self._lock:
-            best = None
-            for due, x in reversed(self._poses):
-                if due <= t_ns:
-                    best = x
-                    break
-        return np.zeros(6) if best is None else best
+        with self._cond:
+            for t0, period, poses in reversed(self._blocks):
+                if t0 <= t_ns:
+                    i = int((t_ns - t0) // period)
+                    i += t0 + round((i + 1) * period) <= t_ns  # the float division's rounding
+                    i = min(i, poses.shape[0] - 1)
+                    return poses[i].copy()
+        return np.zeros(6)
 
 
 @dataclass

@@ -20,7 +20,7 @@ import numpy as np
 from hexapod_ros.core.tracking import BoardSpec, Camera, invert
 
 __all__ = ["CameraBackend", "CameraError", "OpenCVCamera", "FolderCamera", "PylonCamera", "SyntheticCamera",
-           "render_board", "open_camera", "BACKENDS"]
+           "render_board", "NoiseBank", "open_camera", "BACKENDS"]
 
 #: the backends :func:`open_camera` knows
 BACKENDS = ("opencv", "folder", "pylon", "synthetic")
@@ -121,39 +121,78 @@ class _Texture:
         self.margin = m
 
 
+class NoiseBank:
+    """Gaussian pixel noise for a stream of frames: one field drawn once, ``pad`` pixels larger than a frame each
+    way, and a window of it at a random offset for each frame (a fresh draw per frame costs more than the render)."""
+
+    def __init__(self, shape, rng, pad: int = 48):
+        h, w = shape
+        self.pad, self.rng = pad, rng
+        self.field = rng.standard_normal((h + pad, w + pad), dtype=np.float32)
+
+    def draw(self, shape) -> np.ndarray:
+        h, w = shape
+        i, j = self.rng.integers(0, self.pad + 1, size=2)
+        return self.field[i:i + h, j:j + w]
+
+
+def _plane_hits(x, y, R, t):
+    """Where the rays ``s (x, y, 1)`` meet the plane z_board = 0: the board coordinates (X, Y) and the ray's ``s``
+    (<= 0: behind the camera), float32. Solves ``[r1 r2 -d] [X Y s]^T = -t`` per ray."""
+    R, t = R.astype(np.float32), t.astype(np.float32)
+    r1, r2 = R[:, 0], R[:, 1]
+    n = np.cross(r1, r2)
+    s = (n @ t) / (n[0] * x + n[1] * y + n[2])
+    px, py, pz = s * x - t[0], s * y - t[1], s - t[2]
+    return r1[0] * px + r1[1] * py + r1[2] * pz, r2[0] * px + r2[1] * py + r2[2] * pz, s
+
+
+def _board_window(tex: _Texture, rays, R, t, step: int = 16) -> tuple[slice, slice]:
+    """The rows and columns of the image where the board's texture can show: the pixels of a coarse grid (every
+    ``step``-th) whose rays meet the texture, widened by two grid cells each way (a corner of a steeply tilted
+    board can reach out between the grid's rays)."""
+    x, y = rays[0][::step, ::step], rays[1][::step, ::step]
+    X, Y, s = _plane_hits(x, y, R, t)
+    th, tw = tex.image.shape
+    u, v = X * tex.px_per_m + tex.margin, Y * tex.px_per_m + tex.margin
+    rows, cols = np.nonzero((s > 0) & (u >= 0) & (u <= tw) & (v >= 0) & (v <= th))
+    if rows.size == 0:
+        return slice(0, 0), slice(0, 0)
+    h, w = rays[0].shape
+    return (slice(max(0, (rows.min() - 2) * step), min(h, (rows.max() + 3) * step)),
+            slice(max(0, (cols.min() - 2) * step), min(w, (cols.max() + 3) * step)))
+
+
 def render_board(spec: BoardSpec, camera: Camera, T_board_in_cam: np.ndarray, *, noise: float = 2.0,
                  blur_px: float = 0.7, background: float = 60.0, rng=None, texture: _Texture | None = None,
-                 rays=None) -> np.ndarray:
+                 rays=None, noise_bank: NoiseBank | None = None) -> np.ndarray:
     """An 8-bit grey image of the board at ``T_board_in_cam`` seen by ``camera``: exact ray-plane intersection per
-    pixel through the distortion model, bilinear texture (pre-filtered against aliasing), a Gaussian blur of
-    ``blur_px`` (the lens and the pixel's area; 0.7 px by default, more for a blurred frame), Gaussian noise (grey
-    levels)."""
+    pixel through the distortion model (only in the window where the board can show), bilinear texture
+    (pre-filtered against aliasing), a Gaussian blur of ``blur_px`` (the lens and the pixel's area; 0.7 px by
+    default, more for a blurred frame), Gaussian noise (grey levels; from ``noise_bank`` when given)."""
     tex = texture or _Texture(spec)
     w, h = camera.size
     if rays is None:
         rays = undistorted_rays(camera)
-    x, y = rays
     R, t = T_board_in_cam[:3, :3], T_board_in_cam[:3, 3]
-    # the ray s (x, y, 1) meets the plane z_board = 0: solve [r1 r2 -d] [X Y s]^T = -t per pixel (Cramer)
-    r1, r2 = R[:, 0], R[:, 1]
-    n = np.cross(r1, r2)
-    denom = n[0] * x + n[1] * y + n[2]
-    s = (n @ t) / denom
-    px, py, pz = s * x - t[0], s * y - t[1], s - t[2]
-    X = r1[0] * px + r1[1] * py + r1[2] * pz
-    Y = r2[0] * px + r2[1] * py + r2[2] * pz
-    # texture pixel i covers [i - 0.5, i + 0.5): board point 0 is the edge of pixel 0, at -0.5
-    mapx = (X * tex.px_per_m + tex.margin - 0.5).astype(np.float32)
-    mapy = (Y * tex.px_per_m + tex.margin - 0.5).astype(np.float32)
-    behind = s <= 0
-    mapx[behind] = -1
-    img = cv2.remap(tex.image, mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=background)
+    img = np.full((h, w), background, dtype=np.float32)
+    rs, cs = _board_window(tex, rays, R, t)
+    if rs.stop > rs.start and cs.stop > cs.start:
+        X, Y, s = _plane_hits(rays[0][rs, cs], rays[1][rs, cs], R, t)
+        # texture pixel i covers [i - 0.5, i + 0.5): board point 0 is the edge of pixel 0, at -0.5
+        mapx = X * np.float32(tex.px_per_m) + np.float32(tex.margin - 0.5)
+        mapy = Y * np.float32(tex.px_per_m) + np.float32(tex.margin - 0.5)
+        mapx[s <= 0] = -1
+        img[rs, cs] = cv2.remap(tex.image, mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                                borderValue=background)
     if blur_px > 0:
         img = cv2.GaussianBlur(img, (0, 0), blur_px)
     if noise > 0:
-        rng = rng or np.random.default_rng()
-        img = img + rng.normal(0.0, noise, img.shape).astype(np.float32)
-    return np.clip(img * (200.0 / 255.0) + 20.0, 0, 255).astype(np.uint8)
+        if noise_bank is not None:
+            img += np.float32(noise) * noise_bank.draw(img.shape)
+        else:
+            img += np.float32(noise) * (rng or np.random.default_rng()).standard_normal(img.shape, dtype=np.float32)
+    return np.clip(img * np.float32(200.0 / 255.0) + np.float32(20.0), 0, 255).astype(np.uint8)
 
 
 def undistorted_rays(camera: Camera):
@@ -168,10 +207,17 @@ def undistorted_rays(camera: Camera):
 
 
 class SyntheticCamera(CameraBackend):
-    """The fake camera: the board on the platform at ``pose_source()`` (T_P/B, 4 x 4), seen from ``T_cam_in_base``."""
+    """The fake camera: the board on the platform at ``pose_source(t_ns)`` (T_P/B, 4 x 4, at the frame's exposure
+    time), seen from ``T_cam_in_base``, on a frame clock of its own: frame k is exposed at ``t0 + k / rate_hz``
+    (``t0`` the first grab, on the system clock). :meth:`grab` waits for the next exposure; a late grab gets the
+    newest frame exposed, the ones in between are lost and counted in :attr:`skipped` (as a Basler camera's
+    ``GrabStrategy_LatestImageOnly`` does)."""
+
+    paced = True  # grab() keeps the frame rate itself
 
     def __init__(self, spec: BoardSpec, camera: Camera, T_cam_in_base: np.ndarray, T_board_in_platform: np.ndarray,
-                 pose_source, *, noise: float = 2.0, blur_px: float = 0.7, seed: int = 0):
+                 pose_source, *, rate_hz: float = 30.0, noise: float = 2.0, blur_px: float = 0.7, seed: int = 0,
+                 clock=time.time_ns):
         self.spec, self.camera = spec, camera
         self.T_cam_in_base = np.asarray(T_cam_in_base, dtype=float)
         self.T_board_in_platform = np.asarray(T_board_in_platform, dtype=float)
@@ -180,23 +226,45 @@ class SyntheticCamera(CameraBackend):
         self.rng = np.random.default_rng(seed)
         self.texture = _Texture(spec)
         self.rays = undistorted_rays(camera)
+        self.noise_bank = NoiseBank(self.rays[0].shape, self.rng)
+        self.period_ns = int(round(1e9 / rate_hz))
+        self.clock = clock
+        self.t0_ns: int | None = None
+        self.next_frame = 0   # the first frame not yet delivered
+        self.skipped = 0      # frames exposed but never delivered (the grab came too late)
 
     def board_in_cam(self, T_platform_in_base: np.ndarray) -> np.ndarray:
         return invert(self.T_cam_in_base) @ T_platform_in_base @ self.T_board_in_platform
 
+    def next_exposure(self) -> int:
+        """The frame the next grab delivers, waiting for its exposure when it is still to come; its index."""
+        now = self.clock()
+        if self.t0_ns is None:
+            self.t0_ns = now
+        k = max(self.next_frame, (now - self.t0_ns) // self.period_ns)
+        self.skipped += k - self.next_frame
+        wait_ns = self.t0_ns + k * self.period_ns - now
+        if wait_ns > 0:
+            time.sleep(wait_ns * 1e-9)
+        self.next_frame = k + 1
+        return k
+
     def grab(self):
-        stamp = time.time_ns()  # the instant the platform's pose is sampled: the frame's exposure
-        T_pb = self.pose_source()
+        k = self.next_exposure()
+        stamp = self.t0_ns + k * self.period_ns  # the frame's exposure, by the frame clock
+        T_pb = self.pose_source(stamp)
         img = render_board(self.spec, self.camera, self.board_in_cam(T_pb), noise=self.noise, blur_px=self.blur_px,
-                           rng=self.rng, texture=self.texture, rays=self.rays)
+                           texture=self.texture, rays=self.rays, noise_bank=self.noise_bank)
         return stamp, img
 
 
 def open_camera(backend: str, source: str = "", *, spec: BoardSpec | None = None, camera: Camera | None = None,
-                T_cam_in_base=None, T_board_in_platform=None, pose_source=None, noise: float = 2.0) -> CameraBackend:
+                T_cam_in_base=None, T_board_in_platform=None, pose_source=None, noise: float = 2.0,
+                rate_hz: float = 30.0) -> CameraBackend:
     """A camera of :data:`BACKENDS`: ``opencv`` (``source``: a device index or a video), ``folder`` (``source``: a
     folder of images), ``pylon`` (``source``: a serial), ``synthetic`` (the board ``spec`` seen through ``camera``
-    from ``T_cam_in_base``, on the platform at ``pose_source()`` through ``T_board_in_platform``). Raises
+    from ``T_cam_in_base``, on the platform at ``pose_source(t_ns)`` through ``T_board_in_platform``, ``rate_hz``
+    frames a second). Raises
     :class:`CameraError` for a camera that cannot be opened, ValueError for an unknown backend."""
     if backend == "opencv":
         return OpenCVCamera(int(source) if source.isdigit() else source or 0)
@@ -205,5 +273,6 @@ def open_camera(backend: str, source: str = "", *, spec: BoardSpec | None = None
     if backend == "pylon":
         return PylonCamera(source)
     if backend == "synthetic":
-        return SyntheticCamera(spec, camera, T_cam_in_base, T_board_in_platform, pose_source, noise=noise)
+        return SyntheticCamera(spec, camera, T_cam_in_base, T_board_in_platform, pose_source, rate_hz=rate_hz,
+                               noise=noise)
     raise ValueError(f"expected {', '.join(BACKENDS[:-1])} or {BACKENDS[-1]}, got {backend!r}")

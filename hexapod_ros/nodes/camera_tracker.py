@@ -110,7 +110,8 @@ class CameraTrackerNode(Node):
             self.backend = open_camera(p["backend"], p["source"], spec=spec, camera=camera,
                                        T_cam_in_base=truth and truth.T_cam_in_base,
                                        T_board_in_platform=truth and truth.T_board_in_platform,
-                                       pose_source=self._synthetic_pose, noise=p["synthetic_noise"])
+                                       pose_source=self._synthetic_pose, noise=p["synthetic_noise"],
+                                       rate_hz=p["rate_hz"])
         except CameraError as exc:
             raise ParameterError(f"parameter 'backend' {p['backend']}: {exc}") from None
         self._pose_pub = self.create_publisher(PoseStamped, "~/pose", 10)
@@ -142,9 +143,12 @@ class CameraTrackerNode(Node):
         self.session.commanded.add(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec,
                                    msg.sample_rate, x)
 
-    def _synthetic_pose(self):
-        return self.session.commanded_platform(self.get_clock().now().nanoseconds
-                                               - int(self.p["synthetic_delay_s"] * 1e9))
+    def _synthetic_pose(self, t_ns: int):
+        """The platform the synthetic camera sees at its exposure ``t_ns``: the command of ``synthetic_delay_s``
+        before, once the setpoint block holding it has arrived (it is published when due; DDS takes its time)."""
+        t_cmd = t_ns - int(self.p["synthetic_delay_s"] * 1e9)
+        self.session.commanded.wait_for(t_cmd, timeout_s=1.0)
+        return self.session.commanded_platform(t_cmd)
 
     def _capture_loop(self):
         period = 1.0 / self.p["rate_hz"]
@@ -156,8 +160,9 @@ class CameraTrackerNode(Node):
                 if self._stopping.is_set() or not self.context.ok():
                     return
                 self.session.reject(f"frame failed: {type(exc).__name__}: {exc}")
-            nxt = max(nxt + period, time.monotonic())
-            self._stopping.wait(max(0.0, nxt - time.monotonic()))
+            if not getattr(self.backend, "paced", False):  # a camera that does not keep its frame rate itself
+                nxt = max(nxt + period, time.monotonic())
+                self._stopping.wait(max(0.0, nxt - time.monotonic()))
 
     def _frame(self):
         try:
@@ -165,8 +170,8 @@ class CameraTrackerNode(Node):
         except Exception as exc:  # noqa: BLE001 - a camera fault is reported, not raised into the executor
             self.session.reject(f"camera: {exc}")
             return
-        # the backend's stamp: when the frame was exposed (the synthetic camera: when its pose was sampled), on the
-        # system clock that the node's clock also reads
+        # the backend's stamp: when the frame was exposed (the synthetic camera: by its frame clock), on the system
+        # clock that the node's clock also reads
         f = self.session.process(stamp_ns, img)
         if f is None:
             return
@@ -188,7 +193,8 @@ class CameraTrackerNode(Node):
                                                     f.error_index, f.error[None]))
 
     def _publish_diagnostics(self):
-        self._diagnostics.publish(*self.session.diagnostics())
+        level, message, values = self.session.diagnostics()
+        self._diagnostics.publish(level, message, dict(values, frames_skipped=getattr(self.backend, "skipped", 0)))
 
     def destroy_node(self):
         if hasattr(self, "_stopping"):
