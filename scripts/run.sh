@@ -118,7 +118,10 @@ echo "   the synthetic camera (ChArUco board, eye-to-hand calibrated), tracked a
 hexapod-multisine design config/multisine_siso_surge.yaml --out "$OUT/short_surge" --resolution 0.2 --periods 3 --setup "$SETUP" --no-clearance --quiet >/dev/null
 rm -rf "$OUT/tracked.bag" "$OUT/tracked.bag.tracking"
 hexapod-run "$OUT/short_surge/design.json" --bag "$OUT/tracked.bag" --fake --track --experiments 0 --quiet
-verify "camera tracking" tracking "$OUT/tracked.bag.tracking/tracking.json" --max-mm 1.0 --max-deg 0.1
+# the fake platform follows its command 41.1 ms late (--fake-delay): the raw RMSE against the command is that lag
+# times the speed at the frames the tracker had CPU for; the lag and what is left once it is out are the checks
+verify "camera tracking" tracking "$OUT/tracked.bag.tracking/tracking.json" --lag-ms 41.1 --lag-tol 3 \
+    --max-mm-after-lag 0.2 --max-deg 0.1
 
 echo
 echo "== What the simulation gets wrong about the live campaign (Part E): the fake controller's delay and servo"

@@ -6,7 +6,7 @@
     verify.py STEP delay FILE --truth S --tol S
     verify.py STEP finding FILE --effect NAME --param KEY[.SUB] --truth V --rel-tol R
     verify.py STEP corrected FILE --rel-tol R [--dof x]
-    verify.py STEP tracking FILE --max-mm MM --max-deg DEG
+    verify.py STEP tracking FILE [--max-mm MM] [--max-deg DEG] [--max-mm-after-lag MM] [--lag-ms MS --lag-tol MS]
 
 ``mass``: the mean over the lines of the diagonal total mass of DOF ``--dof`` in an ``identification.json``
 (``total_mass[:, j, j]``), against ``--truth``, or with ``--prediction`` against the set-up's prediction (solid
@@ -15,7 +15,8 @@ the identified lines); ``--rmse`` bounds the RMSE over the lines too; ``--input`
 ``input`` (commanded, measured or imu: the motion it used) to be that one. ``delay``: ``delay_s`` of an
 identification.json. ``finding``: a finding of a ``diagnosis.json`` must be there (by ``effect``) with its parameter
 within ``--rel-tol`` of ``--truth``. ``corrected``: the diagnosis's identification after its corrections
-(``identification.after.errors.<dof>``) against its reference. ``tracking``: the RMSE of a ``tracking.json``.
+(``identification.after.errors.<dof>``) against its reference. ``tracking``: the RMSEs of a ``tracking.json``
+and its lag behind the command.
 
 Prints one line per check (``verify STEP: ... ok`` or ``MISSED``); exit status 0 when it is within tolerance, 1 when
 it misses (the line names the step, the figure, the truth and the tolerance), 2 when the file is missing or is not
@@ -139,11 +140,19 @@ def check_corrected(a) -> tuple[bool, str]:
 def check_tracking(a) -> tuple[bool, str]:
     path = Path(a.file)
     doc = _load(path)
-    mm = _number(_get(doc, "rmse_translation_mm", str(path)), "rmse_translation_mm", str(path))
-    deg = _number(_get(doc, "rmse_rotation_deg", str(path)), "rmse_rotation_deg", str(path))
     n = doc.get("samples", 0)
-    ok = mm <= a.max_mm and deg <= a.max_deg and isinstance(n, int) and n > 0
-    return ok, f"tracking RMSE {mm:.3f} mm (at most {a.max_mm:g}), {deg:.4f} deg (at most {a.max_deg:g}), {n} poses"
+    ok, parts = isinstance(n, int) and n > 0, []
+    for key, bound, unit in (("rmse_translation_mm", a.max_mm, "mm"), ("rmse_rotation_deg", a.max_deg, "deg"),
+                             ("rmse_translation_after_lag_mm", a.max_mm_after_lag, "mm")):
+        if bound is not None:
+            v = _number(_get(doc, key, str(path)), key, str(path))
+            ok &= v <= bound
+            parts.append(f"{key} {v:.4f} {unit} (at most {bound:g})")
+    if a.lag_ms is not None:
+        lag = _number(_get(doc, "lag_ms", str(path)), "lag_ms", str(path))
+        ok &= abs(lag - a.lag_ms) <= a.lag_tol
+        parts.append(f"lag {lag:.1f} ms (truth {a.lag_ms:g} +- {a.lag_tol:g})")
+    return ok, f"tracking {', '.join(parts)}, {n} poses"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -179,8 +188,11 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(func=check_corrected)
     t = sub.add_parser("tracking")
     t.add_argument("file")
-    t.add_argument("--max-mm", type=float, required=True)
-    t.add_argument("--max-deg", type=float, required=True)
+    t.add_argument("--max-mm", type=float)
+    t.add_argument("--max-deg", type=float)
+    t.add_argument("--max-mm-after-lag", type=float)
+    t.add_argument("--lag-ms", type=float)
+    t.add_argument("--lag-tol", type=float, default=5.0)
     t.set_defaults(func=check_tracking)
     return ap
 

@@ -399,6 +399,14 @@ def test_verify_prediction_delay_findings_tracking_and_missing_files(tmp_path):
     t = tmp_path / "tracking.json"
     t.write_text(json.dumps({"rmse_translation_mm": 1.4, "rmse_rotation_deg": 0.01, "samples": 76}))
     assert _verify("track", "tracking", t, "--max-mm", 1.0, "--max-deg", 0.1)[0] == 1
+    t.write_text(json.dumps({"rmse_translation_mm": 1.4, "rmse_rotation_deg": 0.01, "samples": 24, "lag_ms": 40.8,
+                             "rmse_translation_after_lag_mm": 0.03}))
+    lag = ("--lag-ms", 41.1, "--lag-tol", 3, "--max-mm-after-lag", 0.2, "--max-deg", 0.1)
+    assert _verify("track", "tracking", t, *lag)[0] == 0
+    assert _verify("track", "tracking", t, *lag[:2], "--lag-tol", 0.1)[0] == 1  # 40.8 is not 41.1 +- 0.1
+    t.write_text(json.dumps({"rmse_translation_mm": 1.4, "rmse_rotation_deg": 0.01, "samples": 2, "lag_ms": None}))
+    code, text = _verify("track", "tracking", t, *lag)
+    assert code == 2 and "after_lag" in text  # too few poses for a lag: unreadable, not a pass
     code, text = _verify("gone", "mass", tmp_path / "absent.json", "--truth", 16.67, "--tol", 0.1)
     assert code == 2 and "gone" in text and "absent.json" in text
     (tmp_path / "nan.json").write_text('{"delay_s": NaN}')

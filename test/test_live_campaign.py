@@ -144,12 +144,19 @@ def test_a_tracked_campaign_records_the_camera_and_reports_it(short_design, tmp_
     assert run([str(short_design), "--bag", str(bag), "--fake", "--track", "--experiments", "0", "--quiet"]) == 0
     rec = read_bag(bag)
     poses = rec.streams["/camera_tracker/platform_pose"]
-    # the synthetic camera offers 5 frames/s over the 17 s experiment and the tare (about 90); the tracker takes the
-    # newest frame when it is free, as with a real camera, so how many it tracks depends on the CPU the graph's seven
-    # processes leave it on two cores: 28 to 45 here on a quiet machine (the poses' times come from the frames)
+    # the synthetic camera exposes a frame every 200 ms by its own clock; the tracker takes the newest one when it
+    # is free, as with a real camera, so how many it tracks depends on the CPU the graph's seven processes leave it
+    # (17 to 45 of the experiment's 85 here), but every pose is stamped on the frame clock and shows the platform
+    # of that instant
     assert poses.data.shape[0] >= 20
+    t = np.array(poses.block_stamps_ns, dtype=np.int64)
+    steps = np.diff(t) / 200e6
+    np.testing.assert_allclose(steps, np.round(steps), atol=1e-5)
     doc = json.loads((tmp_path / "tracked.bag.tracking" / "tracking.json").read_text())
-    assert doc["samples"] >= 20
-    # the tracked platform follows the command to within the 41.1 ms lag of the fake controller: a few mm at most
+    assert doc["samples"] >= 8
+    # the tracked platform follows the command 41.1 ms late (the fake controller's lag): a few mm against the
+    # command, the lag found from the frames, and once it is out what is left is the camera's noise
     assert 0.05 < doc["rmse_translation_mm"] < 5.0 and doc["rmse_rotation_deg"] < 0.5, doc["rmse_translation_mm"]
+    assert abs(doc["lag_ms"] - 41.1) < 3.0, doc["lag_ms"]
+    assert doc["rmse_translation_after_lag_mm"] < 0.2, doc["rmse_translation_after_lag_mm"]
     assert (tmp_path / "tracked.bag.tracking" / "tracking.png").read_bytes()[:4] == b"\x89PNG"

@@ -6,7 +6,8 @@
 ``report`` compares the tracked platform poses recorded in a bag (the camera tracker's ``~/platform_pose``, recorded
 by the recorder's ``topics`` parameter or ``hexapod-run --track``) with the commanded motion (the contract's
 ``/hexapod/setpoint`` through the set-up: eq. 9's left-hand side against the command), and writes ``DIR/tracking.json``
-(RMSE in translation, mm, and rotation, deg, overall and per axis; the paper reports < 1 mm and < 1 deg) and
+(RMSE in translation, mm, and rotation, deg, overall and per axis; the paper reports < 1 mm and < 1 deg; the lag
+behind the command, :func:`hexapod_ros.core.pose_lag.pose_lag`, and the RMSE once it is taken out) and
 ``DIR/tracking.png`` (tracked against commanded, and the errors, over time). ``calibrate-camera`` runs OpenCV's
 calibration on the board views of a folder and writes the intrinsics, distortion and RMS reprojection error as
 YAML for the tracker's ``camera_file``.
@@ -29,7 +30,8 @@ from matplotlib.figure import Figure
 
 from hexapod_ros.cli.errors import Parser, check_in_path, check_out_dir, check_out_file, number, run, whole
 from hexapod_ros.contract import SETPOINT_TOPIC, SETUP_TOPIC, TRACKED_POSE_TOPIC
-from hexapod_ros.core.tracking import (BoardSpec, calibrate_camera, commanded_platform_pose, matrix_to_pose,
+from hexapod_ros.core.pose_lag import pose_lag
+from hexapod_ros.core.tracking import (BoardSpec, calibrate_camera, commanded_platform_pose, invert, matrix_to_pose,
                                        pose_errors, pose_to_matrix)
 from hexapod_ros.io.bags import read_bag
 from hexapod_ros.io.setup import load_setup, parse_setup
@@ -64,8 +66,31 @@ def compare_tracking(rec, setup, topic: str) -> dict:
         raise ValueError(f"none of the {t_tr.size} tracked poses falls within the commanded motion's span")
     t = t_tr[inside]
     cmd = np.stack([np.interp(t, t_sp, sp.data[:, c]) for c in range(6)], axis=1)
+    et, er, tracked, commanded = _errors(setup, tr.data[inside], cmd)
+    # the lag behind the command, from the tracked poses as datum poses, and the error once it is taken out
+    lag = {"lag_ms": None, "rmse_translation_after_lag_mm": None, "rmse_rotation_after_lag_deg": None}
+    if t.size >= 3:
+        home, T_dp = pose_to_matrix(setup.platform_home_in_base), pose_to_matrix(setup.motion_datum_in_platform)
+        datum = np.array([matrix_to_pose(invert(T_dp) @ invert(home) @ pose_to_matrix(x) @ T_dp)
+                          for x in tr.data[inside]])
+        lag_s = pose_lag((t - t_sp[0]) * 1e-9, datum[:, :3], (t_sp - t_sp[0]) * 1e-9, sp.data[:, :3])
+        lagged = np.stack([np.interp(t - lag_s * 1e9, t_sp, sp.data[:, c]) for c in range(6)], axis=1)
+        et_lag, er_lag, _, _ = _errors(setup, tr.data[inside], lagged)
+        lag = {"lag_ms": 1e3 * lag_s,
+               "rmse_translation_after_lag_mm": float(np.sqrt(np.mean(np.sum(et_lag ** 2, axis=1)))),
+               "rmse_rotation_after_lag_deg": float(np.sqrt(np.mean(er_lag ** 2)))}
+    return {"topic": topic, "samples": int(t.size), "t_s": ((t - t[0]) * 1e-9).tolist(),
+            "rmse_translation_mm": float(np.sqrt(np.mean(np.sum(et ** 2, axis=1)))),
+            "rmse_rotation_deg": float(np.sqrt(np.mean(er ** 2))),
+            "rmse_per_axis_mm": np.sqrt(np.mean(et ** 2, axis=0)).tolist(),
+            "max_translation_mm": float(np.max(np.linalg.norm(et, axis=1))), "max_rotation_deg": float(er.max()),
+            **lag, "tracked": np.array(tracked).tolist(), "commanded": np.array(commanded).tolist()}
+
+
+def _errors(setup, tracked_poses, commanded_datum):
+    """(translation errors (N, 3) mm, rotation errors (N,) deg, tracked poses, commanded platform poses)."""
     et, er, tracked, commanded = [], [], [], []
-    for x_t, x_c in zip(tr.data[inside], cmd):
+    for x_t, x_c in zip(tracked_poses, commanded_datum):
         T = pose_to_matrix(x_t)
         C = commanded_platform_pose(setup.platform_home_in_base, setup.motion_datum_in_platform, x_c)
         dt, dr = pose_errors(T, C)
@@ -73,14 +98,7 @@ def compare_tracking(rec, setup, topic: str) -> dict:
         er.append(dr)
         tracked.append(x_t)
         commanded.append(matrix_to_pose(C))
-    et = np.array(et) * 1e3
-    er = np.array(er)
-    return {"topic": topic, "samples": int(t.size), "t_s": ((t - t[0]) * 1e-9).tolist(),
-            "rmse_translation_mm": float(np.sqrt(np.mean(np.sum(et ** 2, axis=1)))),
-            "rmse_rotation_deg": float(np.sqrt(np.mean(er ** 2))),
-            "rmse_per_axis_mm": np.sqrt(np.mean(et ** 2, axis=0)).tolist(),
-            "max_translation_mm": float(np.max(np.linalg.norm(et, axis=1))), "max_rotation_deg": float(er.max()),
-            "tracked": np.array(tracked).tolist(), "commanded": np.array(commanded).tolist()}
+    return np.array(et) * 1e3, np.array(er), tracked, commanded
 
 
 def _plot(path, doc: dict) -> None:
@@ -99,8 +117,10 @@ def _plot(path, doc: dict) -> None:
     axes[0].legend(fontsize=8)
     axes[2].set_xlabel("s")
     axes[5].set_xlabel("s")
+    lag = "" if doc["lag_ms"] is None else (f"; {doc['lag_ms']:.1f} ms behind it, "
+                                            f"{doc['rmse_translation_after_lag_mm']:.3f} mm without the lag")
     fig.suptitle(f"Camera tracking against the command: RMSE {doc['rmse_translation_mm']:.3f} mm, "
-                 f"{doc['rmse_rotation_deg']:.4f} deg over {doc['samples']} frames")
+                 f"{doc['rmse_rotation_deg']:.4f} deg over {doc['samples']} frames{lag}")
     fig.savefig(path)
 
 
@@ -121,6 +141,9 @@ def cmd_report(args) -> int:
     print(f"{doc['samples']} tracked poses: RMSE {doc['rmse_translation_mm']:.3f} mm (x y z "
           f"{', '.join(f'{v:.3f}' for v in doc['rmse_per_axis_mm'])}), {doc['rmse_rotation_deg']:.4f} deg; "
           f"max {doc['max_translation_mm']:.3f} mm, {doc['max_rotation_deg']:.4f} deg")
+    if doc["lag_ms"] is not None:
+        print(f"{doc['lag_ms']:.1f} ms behind the command; {doc['rmse_translation_after_lag_mm']:.3f} mm and "
+              f"{doc['rmse_rotation_after_lag_deg']:.4f} deg once that lag is taken out")
     print(f"wrote {out / 'tracking.json'} and {out / 'tracking.png'}")
     return 0
 
