@@ -47,8 +47,10 @@ def test_galil_link_lost_mid_motion_aborts_the_experiment(trajectory, tmp_path, 
         nodes += [bridge,
                   PlannerNode(context=ctx, parameter_overrides=P(setup_file=SETUP, pace_setpoints=True,
                                                                  use_clearance=False, start_delay_s=1.0)),
-                  DaqNode(context=ctx, parameter_overrides=P(fake_source="twin", setup_file=SETUP,
-                                                             sample_rate=2000.0, block_size=100)),
+                  # the constant wrench, not the twin: the twin's kinematics at 2 kS/s share this one interpreter
+                  # with the contour streamer, which then ran late and stopped the motion before the drop
+                  DaqNode(context=ctx, parameter_overrides=P(fake_source="constant", sample_rate=2000.0,
+                                                             block_size=100)),
                   LoadcellNode(context=ctx)]
         recorder = RecorderNode(context=ctx, parameter_overrides=P(bag=str(tmp_path / "abort.bag")))
         runner = CampaignRunner(context=ctx)
