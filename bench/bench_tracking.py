@@ -4,7 +4,7 @@ Frames of the paper's board (9 x 7 squares of 30 mm) are rendered by the synthet
 lens, distortion, noise 3 grey levels) at random platform poses within +-30 mm and +-4.6 deg, 0.6 m from the camera,
 before timing; then ``detect_board`` (markers on the half-size image, corners refined on the full image, solvePnP)
 runs on each frame in turn, single-threaded as the tracker node does. Prints the median per-frame time, the frame
-rate and the pose errors against the renderer's truth.
+rate and the pose errors against the renderer's truth, and the median time of a render.
 
 Last line: ``fps_5mp=<frames per second, from the median time>``.
 """
@@ -35,11 +35,13 @@ def main(argv=None) -> int:
     rig = default_rig_geometry()  # config/handeye_fake.yaml
     T_cam_in_base, T_board_in_platform = rig.T_cam_in_base, rig.T_board_in_platform
     home = pose_to_matrix([0, 0, -1.0092, 0, 0, 0])  # the platform's home in base
-    frames, truth = [], []
+    frames, truth, renders = [], [], []
     for _ in range(a.frames):
         T_pb = home @ pose_to_matrix(np.concatenate([rng.uniform(-0.03, 0.03, 3), rng.uniform(-0.08, 0.08, 3)]))
         T = invert(T_cam_in_base) @ T_pb @ T_board_in_platform
+        t0 = time.perf_counter()
         frames.append(render_board(spec, cam, T, rays=rays, noise=3.0, rng=rng))
+        renders.append(time.perf_counter() - t0)
         truth.append(T)
     detect_board(frames[0], spec, cam)  # warm-up (detector construction)
     times, et, er, ok = [], [], [], 0
@@ -57,6 +59,8 @@ def main(argv=None) -> int:
           f"{med * 1e3:.1f} ms, p90 {np.percentile(times, 90) * 1e3:.1f} ms; {ok} poses")
     print(f"pose error against the renderer: translation median {np.median(et):.3f} mm, max {np.max(et):.3f} mm; "
           f"rotation median {np.median(er):.4f} deg, max {np.max(er):.4f} deg")
+    print(f"the synthetic camera's render (the fake's cost, not the tracker's): median "
+          f"{np.median(renders) * 1e3:.1f} ms a 5 MP frame")
     print(f"fps_5mp={1.0 / med:.1f}")
     return 0
 
