@@ -29,16 +29,28 @@ def cell(value) -> str:
     return str(value).replace("|", "\\|").replace("\n", " ")
 
 
+def span(rng) -> str:
+    """A range of ``check_ranges`` (``(lo, hi, unit[, lo included])``) as text, or an empty cell."""
+    if rng is None:
+        return ""
+    lo, hi, unit, *incl = rng
+    low = "" if lo is None else (f"{lo:g} <= " if incl and incl[0] else f"{lo:g} < ")
+    return f"{low}x <= {hi:g}" + (f" {unit}" if unit else "")
+
+
 def section() -> str:
     lines = [BEGIN, "", "## Parameters", "",
              "Every parameter is read-only (declared once at start, typed by its default; a value of another type "
-             "stops the node with one line naming it). Give them as `--ros-args -p name:=value`.", ""]
+             "or out of its range stops the node with one line naming it). A range is in the parameter's "
+             "descriptor too (`ros2 param describe`). Give them as `--ros-args -p name:=value`.", ""]
     for exe, module in sorted(node_executables().items()):
         params = getattr(importlib.import_module(module), "PARAMETERS", None)
         if params is None:
             raise SystemExit(f"{module}: no module-level PARAMETERS")
-        lines += [f"### `{exe}` (`{module}`)", "", "| parameter | default | meaning |", "|---|---|---|"]
-        lines += [f"| `{name}` | `{cell(repr(default))}` | {cell(text)} |" for name, (default, text) in params.items()]
+        ranges = getattr(importlib.import_module(module), "RANGES", {})
+        lines += [f"### `{exe}` (`{module}`)", "", "| parameter | default | range | meaning |", "|---|---|---|---|"]
+        lines += [f"| `{name}` | `{cell(repr(default))}` | {cell(span(ranges.get(name)))} | {cell(text)} |"
+                  for name, (default, text) in params.items()]
         lines.append("")
     return "\n".join(lines + [END])
 

@@ -15,6 +15,7 @@ Nothing here knows about planning or hardware; each helper is a few lines that e
 from __future__ import annotations
 
 import json
+import math
 import sys
 from typing import Any, Callable, Mapping
 
@@ -22,16 +23,18 @@ import numpy as np
 import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from hexapod_ros.contract import DIAGNOSTICS_TOPIC, QOS, SETPOINT_CHANNELS, SETPOINT_UNITS, TopicQos
+from hexapod_ros.io.config import ConfigError, check_ranges
 from hexapod_ros.nodes.sample_block import (SampleBlockError, as_float64_array, make_sample_block,  # noqa: F401
                                             parse_sample_block)
 
-__all__ = ["ParameterError", "SampleBlockError", "declare_parameters", "latched_qos", "stream_qos", "stamp_at",
+__all__ = ["ParameterError", "SampleBlockError", "declare_parameters", "parameter_descriptor", "latched_qos", "stream_qos", "stamp_at",
            "make_sample_block", "parse_sample_block", "diagnostic_status", "as_float64_array", "run_node",
            "POSE_CHANNELS", "POSE_UNITS", "qos", "Diagnostics"]
 
@@ -44,23 +47,49 @@ class ParameterError(ValueError):
 
 
 # --------------------------------------------------------------------------------------------------- parameters
-def declare_parameters(node, specs: Mapping[str, tuple[Any, str]]) -> dict[str, Any]:
-    """Declare read-only parameters ``{name: (default, description)}``; the type is the default's type.
+def parameter_descriptor(default, description: str, rng: tuple | None = None) -> ParameterDescriptor:
+    """The read-only descriptor of a parameter, with its range (``(lo, hi, unit[, lo included])`` as
+    :func:`hexapod_ros.io.config.check_ranges` takes it) as a ``floating_point_range`` or ``integer_range`` so that
+    ``ros2 param describe`` shows it. ROS ranges include both ends; an excluded ``lo`` is checked after."""
+    d = ParameterDescriptor(description=description, read_only=True,
+                            type=Parameter.Type.from_parameter_value(default).value)
+    if rng is not None and isinstance(default, float):
+        d.floating_point_range = [FloatingPointRange(from_value=-math.inf if rng[0] is None else float(rng[0]),
+                                                     to_value=float(rng[1]), step=0.0)]
+    elif rng is not None and isinstance(default, int) and not isinstance(default, bool):
+        d.integer_range = [IntegerRange(from_value=-2**63 if rng[0] is None else int(math.ceil(rng[0])),
+                                        to_value=int(rng[1]), step=0)]
+    return d
 
-    Returns ``{name: value}``. A value of another type (e.g. ``sample_rate:=1000`` for a double) raises
-    :class:`ParameterError` that names the parameter, the expected type and what was given.
+
+def declare_parameters(node, specs: Mapping[str, tuple[Any, str]],
+                       ranges: Mapping[str, tuple] | None = None) -> dict[str, Any]:
+    """Declare read-only parameters ``{name: (default, description)}``, with the ``ranges`` of some
+    (:func:`parameter_descriptor`); the type is the default's type.
+
+    Returns ``{name: value}``. A value of another type (e.g. ``sample_rate:=1000`` for a double) or out of its range
+    raises :class:`ParameterError` that names the parameter, what was expected and what was given.
     """
     names = {bool: "bool", int: "integer", float: "double", str: "string"}
+    ranges = ranges or {}
     out = {}
     for name, (default, description) in specs.items():
-        try:
-            p = node.declare_parameter(name, default, ParameterDescriptor(description=description, read_only=True))
+        ranged = ranges.get(name)
+        try:  # a ranged parameter is declared writable and without its range, checked, then locked with it
+            p = node.declare_parameter(name, default, ParameterDescriptor(description=description,
+                                                                          read_only=ranged is None))
         except InvalidParameterTypeException as exc:
             hint = " (write it with a decimal point, e.g. 1000.0)" if isinstance(default, float) else ""
             raise ParameterError(f"parameter '{name}': expected a {names.get(type(default), type(default).__name__)}"
                                  f"{hint}; {exc}") from exc
         except InvalidParameterValueException as exc:
             raise ParameterError(f"parameter '{name}': {exc}") from exc
+        if ranged is not None:
+            try:
+                check_ranges("parameter", {name: p.value}, {name: ranged})
+            except ConfigError as exc:
+                raise ParameterError(str(exc)) from None
+            node.set_descriptor(name, parameter_descriptor(default, description, ranged))
         out[name] = p.value
     return out
 

@@ -33,7 +33,7 @@ from hexapod_ros.contract import ACTUATOR_CHANNELS, ACTUATOR_UNITS, DIAGNOSTICS_
 from hexapod_ros.hardware.backend import OwnsBackend
 from hexapod_ros.hardware.fake_timeline import now_ns
 from hexapod_ros.hardware.imu import BMI088_NOISE, FakeImu, ImuConfigError, ImuError, ImuNoise, ImuSamples
-from hexapod_ros.io.config import ConfigError, check_ranges
+from hexapod_ros.io.config import ConfigError
 from hexapod_ros.io.hexapod_file import load_hexapod
 from hexapod_ros.io.setup import check_setup_matches, load_setup
 from hexapod_ros.nodes.common import (Diagnostics, ParameterError, SampleBlockError, declare_parameters,
@@ -77,14 +77,10 @@ class ImuNode(OwnsBackend, Node):
             raise ParameterError(str(exc)) if not isinstance(exc, ParameterError) else exc
 
     def _setup(self):
-        p = declare_parameters(self, PARAMETERS)
+        p = declare_parameters(self, PARAMETERS, RANGES)
         if p["backend"] != "fake":
             raise ParameterError(f"parameter 'backend': expected 'fake' (no real IMU driver in this project), got "
                                  f"{p['backend']!r}")
-        try:
-            check_ranges("parameter", p, RANGES)
-        except ConfigError as exc:
-            raise ParameterError(str(exc)) from None
         if not p["setup_file"]:
             raise ParameterError("parameter 'setup_file': the IMU needs the set-up YAML (imu_in_platform)")
         try:

@@ -28,7 +28,6 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from hexapod_ros.contract import DIAGNOSTICS_TOPIC
-from hexapod_ros.io.config import ConfigError, check_ranges
 from hexapod_ros.io.recording_session import RecordingSession, TopicRecord, oserror_text
 from hexapod_ros.nodes.bag_qos import import_message_type, subscription_qos
 from hexapod_ros.nodes.common import Diagnostics, ParameterError, declare_parameters, run_node
@@ -62,17 +61,13 @@ RANGES = {"queue_depth": (0, 1_000_000, "messages"), "discovery_period_s": (0, 6
 class RecorderNode(Node):
     def __init__(self, **kwargs):
         super().__init__("recorder", **kwargs)
-        self.p = declare_parameters(self, PARAMETERS)
+        self.p = declare_parameters(self, PARAMETERS, RANGES)
         extra = self.declare_parameter(
             "topics", Parameter.Type.STRING_ARRAY,
             ParameterDescriptor(type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True,
                                 description="extra topics to record (the four contract topics always are)")).value
         if not self.p["bag"]:
             raise ParameterError("parameter 'bag': the output bag directory is required")
-        try:
-            check_ranges("parameter", self.p, RANGES)
-        except ConfigError as exc:
-            raise ParameterError(str(exc)) from None
         bag = Path(self.p["bag"])
         if bag.exists():
             raise ParameterError(f"parameter 'bag': {bag} exists already, not overwriting")
