@@ -74,6 +74,10 @@ FEEDBACK_TOPIC = "/hexapod/actuator_feedback"
 BRIDGE_STATUS_TOPIC = "/galil_bridge/status"
 DIAGNOSTICS_TOPIC = "/diagnostics"
 JOINT_STATES_TOPIC = "/joint_states"
+#: the planner's heartbeat (std_msgs/Header, stamped when sent, every ``PLANNER_HEARTBEAT_PERIOD_S``): the Galil
+#: bridge stops a running motion when it stops coming (the planner died or hangs)
+PLANNER_HEARTBEAT_TOPIC = "/planner/heartbeat"
+PLANNER_HEARTBEAT_PERIOD_S = 0.2
 #: the fake rig only (hardware/fake_timeline.py): true actuator lengths per servo sample, the trigger output's edges
 TRUTH_TOPIC = "/fake/actuator_truth"
 TRIGGER_LINE_TOPIC = "/fake/trigger_line"
@@ -118,6 +122,7 @@ QOS = {
     BRIDGE_STATUS_TOPIC: EVENTS,
     TRUTH_TOPIC: STREAM,
     TRIGGER_LINE_TOPIC: EVENTS,
+    PLANNER_HEARTBEAT_TOPIC: TopicQos(1),
 }
 
 #: the camera tracker's platform pose in base (``~/platform_pose`` of the node ``camera_tracker``), a SampleBlock of

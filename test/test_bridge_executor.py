@@ -179,7 +179,6 @@ def test_a_planner_gone_silent_stops_a_streaming_motion_and_latches_error():
     r = Exec(planner_timeout_s=1.0)
     try:
         assert not r.ex.watch_planner()  # never seen: never stale
-        r.ex.diagnostics_seen(["loadcell"])
         assert not r.ex.watch_planner()
         L0 = r.ex.client.positions_metres()
         t = np.arange(3000) / 1000.0
@@ -187,7 +186,7 @@ def test_a_planner_gone_silent_stops_a_streaming_motion_and_latches_error():
         r.ex.submit(Request("long", list(ACTUATORS), L.ravel(), 1000.0, time.time_ns() + int(0.3e9),
                             r.ex.hexapod.digest(), [], "base", time.time_ns()))
         assert wait_for(lambda: "triggered" in r.events("long"), 10.0), r.docs
-        r.ex.diagnostics_seen(["planner"])
+        r.ex.planner_heartbeat()
         assert not r.ex.watch_planner()  # seen just now
         time.sleep(1.1)
         assert r.ex.watch_planner()

@@ -206,14 +206,25 @@ def test_stop_service_halts_a_running_motion(rig):
 
 
 def test_a_planner_gone_silent_stops_the_motion():
-    """The bridge stops a running motion when the planner's /diagnostics, once seen, stop (a stale planner)."""
+    """The bridge stops a running motion when the planner's heartbeat, once seen, stops (a stale planner); a
+    /diagnostics status named "planner" is no heartbeat (before, it was the watchdog's only input)."""
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from std_msgs.msg import Header
+    from hexapod_ros.contract import PLANNER_HEARTBEAT_TOPIC
+    from hexapod_ros.nodes.common import qos
     rig = Rig(with_planner=False)
     try:
-        pub = rig.client.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        beat = rig.client.create_publisher(Header, PLANNER_HEARTBEAT_TOPIC, qos(PLANNER_HEARTBEAT_TOPIC))
+        diag = rig.client.create_publisher(DiagnosticArray, "/diagnostics", 10)
         for _ in range(5):
-            pub.publish(DiagnosticArray(status=[DiagnosticStatus(name="planner", message="alive")]))
+            beat.publish(Header())
             time.sleep(0.05)
+        stop_diag = threading.Event()
+
+        def impostor():  # a status named "planner" goes on: it must not keep the watchdog quiet
+            while not stop_diag.wait(0.2):
+                diag.publish(DiagnosticArray(status=[DiagnosticStatus(name="planner", message="alive")]))
+        threading.Thread(target=impostor, daemon=True).start()
         hexapod = rig.bridge.hexapod
         home = inverse_kinematics(Datum.of(hexapod), np.zeros((1, 6)))[0]
         t = np.arange(8000) / 1000.0  # 8 s, slow: 1 cm out and back
@@ -225,6 +236,7 @@ def test_a_planner_gone_silent_stops_the_motion():
         assert "planner went silent" in reason
         assert wait_for(lambda: rig.diags and rig.diag()[2]["state"] == "error")  # latched ERROR until re-armed
         assert rig.diag()[0] == b"\x02"
+        stop_diag.set()
     finally:
         rig.close()
 

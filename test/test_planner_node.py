@@ -533,3 +533,16 @@ def test_setup_file_with_another_platform_home_is_refused(tmp_path):
                                                           Parameter("use_clearance", value=False)])
     finally:
         rclpy.shutdown(context=ctx)
+
+
+def test_the_planner_beats_its_heartbeat(rig):
+    """The Galil bridge's planner watchdog listens to this heartbeat only: a planner without it would never be
+    watched (the watchdog starts once it has heard the planner)."""
+    from std_msgs.msg import Header
+    from hexapod_ros.contract import PLANNER_HEARTBEAT_PERIOD_S, PLANNER_HEARTBEAT_TOPIC
+    from hexapod_ros.nodes.common import qos
+    beats = []
+    rig.client.create_subscription(Header, PLANNER_HEARTBEAT_TOPIC, beats.append, qos(PLANNER_HEARTBEAT_TOPIC))
+    assert wait_for(lambda: len(beats) >= 5, 20 * PLANNER_HEARTBEAT_PERIOD_S), len(beats)
+    stamps = [ns(b.stamp) for b in beats[:5]]
+    assert all(b > a for a, b in zip(stamps, stamps[1:]))  # stamped when sent

@@ -21,7 +21,6 @@ import json
 import sys
 from functools import partial
 
-from diagnostic_msgs.msg import DiagnosticArray
 from hexapod_msgs.msg import ActuatorTrajectory, ExperimentEvent, SampleBlock, TriggerEdge
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.node import Node
@@ -32,8 +31,8 @@ from std_srvs.srv import Trigger
 from hexapod_ros.app.bridge import Request
 from hexapod_ros.app.bridge.executor import BridgeExecutor, BridgeSetupError, validate_parameters
 from hexapod_ros.contract import (ACTUATOR_CHANNELS, ACTUATOR_TRAJECTORY_TOPIC, ACTUATOR_UNITS, BRIDGE_STATUS_TOPIC,
-                                  DIAGNOSTICS_TOPIC, EVENT_TOPIC, FEEDBACK_TOPIC, JOINT_STATES_TOPIC,
-                                  MEASURED_POSE_TOPIC, SETPOINT_CHANNELS, SETPOINT_FRAME, SETPOINT_UNITS,
+                                  EVENT_TOPIC, FEEDBACK_TOPIC, JOINT_STATES_TOPIC, MEASURED_POSE_TOPIC,
+                                  PLANNER_HEARTBEAT_TOPIC, SETPOINT_CHANNELS, SETPOINT_FRAME, SETPOINT_UNITS,
                                   TRIGGER_EDGE_TOPIC, TRUTH_TOPIC)
 from hexapod_ros.hardware.galil import QUEUE_AHEAD_S
 from hexapod_ros.hardware.galil_protection import HEARTBEAT_TIMEOUT_S
@@ -68,8 +67,8 @@ PARAMETERS = {
                                                  "while streaming, s (0 = the default, HEARTBEAT_TIMEOUT_S)"),
     "queue_ahead_s": (QUEUE_AHEAD_S, "least motion queued on the controller, s; at most 9 mm of actuator travel or "
                                      "0.5 s is queued (hardware.galil.QUEUE_AHEAD_M): what a dead host leaves"),
-    "planner_timeout_s": (5.0, f"latch ERROR and stop a running motion when the planner's {DIAGNOSTICS_TOPIC}, once "
-                               "seen, go silent this long (0 = never)"),
+    "planner_timeout_s": (5.0, f"latch ERROR and stop a running motion when the planner's {PLANNER_HEARTBEAT_TOPIC}, "
+                               "once seen, goes silent this long (0 = never)"),
     "diagnostics_period_s": (1.0, "s"),
     "measured_pose": (True, f"publish {MEASURED_POSE_TOPIC} from the controller's data record (DR over UDP) and a "
                             f"{TRIGGER_EDGE_TOPIC} per release"),
@@ -125,9 +124,8 @@ class GalilBridgeNode(Node):
         self.create_subscription(ActuatorTrajectory, ACTUATOR_TRAJECTORY_TOPIC, self._on_trajectory,
                                  qos(ACTUATOR_TRAJECTORY_TOPIC), callback_group=work)
         # the planner watchdog has its own group: a busy feedback poll must not make a live planner look stale
-        self.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC,
-                                 lambda msg: ex.diagnostics_seen(st.name for st in msg.status), 10,
-                                 callback_group=watch)
+        self.create_subscription(Header, PLANNER_HEARTBEAT_TOPIC, lambda _: ex.planner_heartbeat(),
+                                 qos(PLANNER_HEARTBEAT_TOPIC), callback_group=watch)
         if p["planner_timeout_s"] > 0:
             self.create_timer(0.1, ex.watch_planner, callback_group=watch)
         for name in ("stop", "rearm", "home", "reconnect"):

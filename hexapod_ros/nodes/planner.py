@@ -22,12 +22,13 @@ from hexapod_msgs.msg import ActuatorTrajectory, SampleBlock
 from hexapod_msgs.srv import PlanMotion
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
-from std_msgs.msg import String
+from std_msgs.msg import Header, String
 
 from hexapod_ros.app.plan_requests import MODE_NAMES, PlanRequests
 from hexapod_ros.app.planning import TRAJECTORY, PlannerConfigError, configure_planner
 from hexapod_ros.contract import (ACTUATOR_CHANNELS, ACTUATOR_TRAJECTORY_TOPIC, BRIDGE_STATUS_TOPIC, DIAGNOSTICS_TOPIC,
-                                  FEEDBACK_TOPIC, SETPOINT_CHANNELS, SETPOINT_FRAME, SETPOINT_TOPIC, SETPOINT_UNITS)
+                                  FEEDBACK_TOPIC, PLANNER_HEARTBEAT_PERIOD_S, PLANNER_HEARTBEAT_TOPIC,
+                                  SETPOINT_CHANNELS, SETPOINT_FRAME, SETPOINT_TOPIC, SETPOINT_UNITS)
 from hexapod_ros.io.config import ConfigError
 from hexapod_ros.nodes.common import (Diagnostics, ParameterError, SampleBlockError, as_float64_array,
                                       declare_parameters, make_sample_block, parse_sample_block, qos, run_node,
@@ -74,6 +75,9 @@ class PlannerNode(Node):
         self._trajectory_sub = self.create_subscription(SampleBlock, "~/trajectory", self._on_trajectory,
                                                         stream_qos(10), callback_group=requests)
         self.create_timer(self.diagnostics_period_s, self._publish_diagnostics, callback_group=timers)
+        beat = self.create_publisher(Header, PLANNER_HEARTBEAT_TOPIC, qos(PLANNER_HEARTBEAT_TOPIC))
+        self.create_timer(PLANNER_HEARTBEAT_PERIOD_S,
+                          lambda: beat.publish(Header(stamp=self.get_clock().now().to_msg())), callback_group=timers)
         # the bridge's outcome: a refused or aborted plan frees the slot and puts the current pose where the
         # platform is (the plan's start when it never moved, else the forward kinematics of the feedback)
         self.create_subscription(String, BRIDGE_STATUS_TOPIC, self._on_bridge_status, qos(BRIDGE_STATUS_TOPIC),

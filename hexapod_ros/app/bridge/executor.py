@@ -6,7 +6,7 @@ clearance table, warmed up), opens the two controller links (a :class:`~hexapod_
 in this process with ``fake``), starts the :class:`~hexapod_ros.app.bridge.bridge.GalilBridge` (the protection
 program, the worker: the homed flag, the limit switches, the lateness check, the streaming, the settling after a
 stop) and the measured motion (:class:`~hexapod_ros.app.bridge.measured_motion.MeasuredMotionFeed`), watches the
-planner's liveness, and merges the diagnostics. Anything that cannot be used raises :class:`BridgeSetupError`
+planner's liveness (its heartbeat), and merges the diagnostics. Anything that cannot be used raises :class:`BridgeSetupError`
 naming the parameter. The node wires its topics and services to the hooks and methods here.
 """
 from __future__ import annotations
@@ -18,7 +18,7 @@ from typing import Callable, Mapping
 from hexapod_ros.app.bridge.bridge import GalilBridge
 from hexapod_ros.app.bridge.gate import Gate, Request
 from hexapod_ros.app.bridge.measured_motion import MeasuredMotionFeed
-from hexapod_ros.contract import DIAGNOSTICS_TOPIC
+from hexapod_ros.contract import PLANNER_HEARTBEAT_TOPIC
 from hexapod_ros.hardware.fake_galil import FakeGalil
 from hexapod_ros.hardware.galil import GalilClient, GalilError
 from hexapod_ros.hardware.galil_protection import Protection
@@ -28,15 +28,12 @@ from hexapod_ros.io.config import ConfigError
 from hexapod_ros.io.hexapod_file import load_hexapod
 from hexapod_ros.io.setup import check_setup_matches, load_setup
 
-__all__ = ["BridgeSetupError", "BridgeExecutor", "validate_parameters", "POSITIVE", "NON_NEGATIVE",
-           "PLANNER_STATUS"]
+__all__ = ["BridgeSetupError", "BridgeExecutor", "validate_parameters", "POSITIVE", "NON_NEGATIVE"]
 
 #: parameters that must be finite and > 0, and those that must be finite and >= 0
 POSITIVE = ("segment_ms", "queue_ahead_s", "max_position_error_m", "late_tolerance_s", "max_lead_s", "max_duration_s",
             "max_sample_rate_hz", "feedback_rate_hz", "diagnostics_period_s", "thread_switch_interval_s")
 NON_NEGATIVE = ("max_queue", "planner_timeout_s", "heartbeat_timeout_s")
-#: the planner's diagnostics status name: its liveness
-PLANNER_STATUS = "planner"
 
 
 class BridgeSetupError(ValueError):
@@ -166,10 +163,9 @@ class BridgeExecutor:
         if self.feed is not None:
             self.feed.trigger(experiment_id, stamp_ns)
 
-    def diagnostics_seen(self, names) -> None:
-        """The status names of one ``/diagnostics`` message: the planner's means it is alive."""
-        if any(name == PLANNER_STATUS for name in names):
-            self._planner_seen = time.monotonic()
+    def planner_heartbeat(self) -> None:
+        """One planner heartbeat (``PLANNER_HEARTBEAT_TOPIC``): it is alive."""
+        self._planner_seen = time.monotonic()
 
     def watch_planner(self) -> bool:
         """Latch ERROR and stop a preloading or streaming motion when the planner, once seen, has been silent more
@@ -178,7 +174,8 @@ class BridgeExecutor:
         if st.phase in ("preloading", "streaming") and seen is not None and \
                 time.monotonic() - seen > self.p["planner_timeout_s"] and not st.latch:
             silent = time.monotonic() - seen
-            self.bridge.fault(f"the planner went silent (no {DIAGNOSTICS_TOPIC} for {silent:.1f} s): motion stopped")
+            self.bridge.fault(f"the planner went silent (no {PLANNER_HEARTBEAT_TOPIC} for {silent:.1f} s): motion "
+                              "stopped")
             return True
         return False
 
