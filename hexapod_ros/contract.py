@@ -78,6 +78,8 @@ JOINT_STATES_TOPIC = "/joint_states"
 #: bridge stops a running motion when it stops coming (the planner died or hangs)
 PLANNER_HEARTBEAT_TOPIC = "/planner/heartbeat"
 PLANNER_HEARTBEAT_PERIOD_S = 0.2
+#: the rig's URDF (std_msgs/String, latched), as robot_state_publisher publishes it (robot_state node)
+ROBOT_DESCRIPTION_TOPIC = "/robot_description"
 #: the fake rig only (hardware/fake_timeline.py): true actuator lengths per servo sample, the trigger output's edges
 TRUTH_TOPIC = "/fake/actuator_truth"
 TRIGGER_LINE_TOPIC = "/fake/trigger_line"
@@ -123,6 +125,7 @@ QOS = {
     TRUTH_TOPIC: STREAM,
     TRIGGER_LINE_TOPIC: EVENTS,
     PLANNER_HEARTBEAT_TOPIC: TopicQos(1),
+    ROBOT_DESCRIPTION_TOPIC: LATCHED,
 }
 
 #: the camera tracker's platform pose in base (``~/platform_pose`` of the node ``camera_tracker``), a SampleBlock of
