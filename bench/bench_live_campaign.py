@@ -69,7 +69,7 @@ def mass_rmse(ident_dir: Path) -> tuple[float, float, str]:
 
 
 def one_run(design: Path, out: Path, hog: int, k: int) -> dict:
-    bag = out / f"live{k}.bag"
+    bag = out / f"live{k}"
     truth = FakeRigTruth()
     t0 = time.monotonic()
     try:

@@ -64,17 +64,17 @@ hexapod-multisine design config/multisine_siso_surge.yaml --out "$OUT/siso_surge
 
 echo
 echo "== Verification in simulation, dry SISO surge (Table 1): simulate and record the bag, identify it"
-rm -rf "$OUT/siso_dry.bag" "$OUT/siso_wet.bag"
-hexapod-sysid simulate "$OUT/siso_surge/design.json" --setup "$SETUP" --out "$OUT/siso_dry.bag" --delay 0.0411 --seed 1 --quiet
-hexapod-sysid identify "$OUT/siso_dry.bag" --out "$OUT/siso_dry_id"
+rm -rf "$OUT/siso_dry" "$OUT/siso_wet"
+hexapod-sysid simulate "$OUT/siso_surge/design.json" --setup "$SETUP" --out "$OUT/siso_dry" --delay 0.0411 --seed 1 --quiet
+hexapod-sysid identify "$OUT/siso_dry" --out "$OUT/siso_dry_id"
 echo "   truth: 16.67 kg (the sprung mass), delay 41.1 ms (hidden in the simulation)"
 verify "dry simulation" mass "$OUT/siso_dry_id/identification.json" --truth 16.67 --tol 0.10 --rmse 0.10
 verify "dry simulation" delay "$OUT/siso_dry_id/identification.json" --truth 0.0411 --tol 0.001
 
 echo
 echo "== Verification in simulation, wet SISO surge: cylinder top 17.5 cm below the surface (capytaine prediction)"
-hexapod-sysid simulate "$OUT/siso_surge/design.json" --setup config/setup_wet_cylinder.yaml --out "$OUT/siso_wet.bag" --delay 0.0411 --seed 2 --quiet
-hexapod-sysid identify "$OUT/siso_wet.bag" --out "$OUT/siso_wet_id" --delay-from "$OUT/siso_dry_id/identification.json"
+hexapod-sysid simulate "$OUT/siso_surge/design.json" --setup config/setup_wet_cylinder.yaml --out "$OUT/siso_wet" --delay 0.0411 --seed 2 --quiet
+hexapod-sysid identify "$OUT/siso_wet" --out "$OUT/siso_wet_id" --delay-from "$OUT/siso_dry_id/identification.json"
 echo "   truth: 16.67 kg plus the added mass capytaine predicts (the twin's hydrodynamics); plots in $OUT/siso_*_id/"
 verify "wet simulation" mass "$OUT/siso_wet_id/identification.json" --prediction --tol 0.20 --rmse 0.15
 
@@ -90,10 +90,10 @@ effects:
   time_delay: {delay_s: 0.0411}
   loadcell_load_coupling: {coefficients: {fx: 0.00235, fy: 0.00235}}
 YAML
-rm -rf "$OUT/episode.bag" "$OUT/episode_diag" "$OUT/episode_id"
-hexapod-sysid simulate "$OUT/load_test/design.json" --setup config/setup_wet_cylinder.yaml --out "$OUT/episode.bag" --model "$OUT/episode_hidden.yaml" --seed 3 --quiet
-hexapod-sysid diagnose "$OUT/episode.bag" --out "$OUT/episode_diag" --quiet
-hexapod-sysid identify "$OUT/episode.bag" --out "$OUT/episode_id" --model "$OUT/episode_diag/model.yaml" --quiet
+rm -rf "$OUT/episode" "$OUT/episode_diag" "$OUT/episode_id"
+hexapod-sysid simulate "$OUT/load_test/design.json" --setup config/setup_wet_cylinder.yaml --out "$OUT/episode" --model "$OUT/episode_hidden.yaml" --seed 3 --quiet
+hexapod-sysid diagnose "$OUT/episode" --out "$OUT/episode_diag" --quiet
+hexapod-sysid identify "$OUT/episode" --out "$OUT/episode_id" --model "$OUT/episode_diag/model.yaml" --quiet
 echo "   report: $OUT/episode_diag/report.md (residual spectra and line ratios as PNG beside it)"
 verify "episode diagnosis" finding "$OUT/episode_diag/diagnosis.json" --effect time_delay --param delay_s --truth 0.0411 --rel-tol 0.05
 verify "episode diagnosis" finding "$OUT/episode_diag/diagnosis.json" --effect loadcell_load_coupling --param coefficients.fx --truth 0.00235 --rel-tol 0.15
@@ -102,31 +102,31 @@ verify "episode diagnosis" corrected "$OUT/episode_diag/diagnosis.json" --rel-to
 echo
 echo "== The dry SISO campaign through the live graph on fake hardware (7 minutes in real time): planner, Galil bridge"
 echo "   on a fake DMC-4080 (41.1 ms from trigger to motion), DAQ on a fake NI 9239 fed by the twin, load cell, recorder"
-rm -rf "$OUT/siso_live.bag" "$OUT/siso_live_id"
-hexapod-run "$OUT/siso_surge/design.json" --bag "$OUT/siso_live.bag" --fake --identify "$OUT/siso_live_id"
+rm -rf "$OUT/siso_live" "$OUT/siso_live_id"
+hexapod-run "$OUT/siso_surge/design.json" --bag "$OUT/siso_live" --fake --identify "$OUT/siso_live_id"
 echo "   truth: 16.67 kg, from the measured motion (the Galil data record; the wrench aligned by the trigger edge"
 echo "   the NI 9402 counter located in the DAQ's sample clock)"
 verify "live campaign" mass "$OUT/siso_live_id/identification.json" --truth 16.67 --tol 0.10 --rmse 0.05 --input measured
 echo "   and from the commanded motion: the fake controller's 41.1 ms plus its PID's lag stay in it"
 rm -rf "$OUT/siso_live_cmd_id"
-hexapod-sysid identify "$OUT/siso_live.bag" --out "$OUT/siso_live_cmd_id" --input commanded --quiet
+hexapod-sysid identify "$OUT/siso_live" --out "$OUT/siso_live_cmd_id" --input commanded --quiet
 verify "live campaign (commanded input)" mass "$OUT/siso_live_cmd_id/identification.json" --truth 16.67 --tol 0.50 --rmse 1.0 --input commanded
 
 echo
 echo "== Camera tracking beside a campaign (Part F): a short surge experiment through the graph, the camera tracker on"
 echo "   the synthetic camera (ChArUco board, eye-to-hand calibrated), tracked against commanded"
 hexapod-multisine design config/multisine_siso_surge.yaml --out "$OUT/short_surge" --resolution 0.2 --periods 3 --setup "$SETUP" --no-clearance --quiet >/dev/null
-rm -rf "$OUT/tracked.bag" "$OUT/tracked.bag.tracking"
-hexapod-run "$OUT/short_surge/design.json" --bag "$OUT/tracked.bag" --fake --track --experiments 0 --quiet
+rm -rf "$OUT/tracked" "$OUT/tracked.tracking"
+hexapod-run "$OUT/short_surge/design.json" --bag "$OUT/tracked" --fake --track --experiments 0 --quiet
 # the fake platform follows its command 41.1 ms late (--fake-delay): the raw RMSE against the command is that lag
 # times the speed at the frames the tracker had CPU for; the lag and what is left once it is out are the checks
-verify "camera tracking" tracking "$OUT/tracked.bag.tracking/tracking.json" --lag-ms 41.1 --lag-tol 3 \
+verify "camera tracking" tracking "$OUT/tracked.tracking/tracking.json" --lag-ms 41.1 --lag-tol 3 \
     --max-mm-after-lag 0.2 --max-deg 0.1
 
 echo
 echo "== What the simulation gets wrong about the live campaign (Part E): the fake controller's delay and servo"
 rm -rf "$OUT/siso_live_diag"
-hexapod-sysid diagnose "$OUT/siso_live.bag" --out "$OUT/siso_live_diag" --quiet
+hexapod-sysid diagnose "$OUT/siso_live" --out "$OUT/siso_live_diag" --quiet
 verify "live diagnosis" corrected "$OUT/siso_live_diag/diagnosis.json" --rel-tol 0.03
 
 echo

@@ -154,7 +154,7 @@ def test_oserror_text_and_the_offered_qos_of_a_profile():
                         durability=name("TRANSIENT_LOCAL"), liveliness=name("NOT_A_POLICY"),
                         deadline=dur(0), lifespan=dur(1_500_000_000), liveliness_lease_duration=dur(2**63 - 1),
                         avoid_ros_namespace_conventions=False)
-    inf = QosTime(0x7FFFFFFF, 0xFFFFFFFF)
+    inf = QosTime(9223372036, 854775807)               # RMW_DURATION_INFINITE, as rosbag2 (Jazzy) stores it
     assert offered_qos(p) == Qos(QosHistory.KEEP_LAST, 7, QosReliability.BEST_EFFORT, QosDurability.TRANSIENT_LOCAL,
                                  inf, QosTime(1, 500_000_000), QosLiveliness.UNKNOWN, inf, False)
 

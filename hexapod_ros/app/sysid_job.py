@@ -183,7 +183,7 @@ class LiveBuffer:
         return due
 
     def write(self, out: Path) -> Path:
-        """The buffer as ``out``/live_NN.bag (NN counts the writes), messages in order of arrival."""
+        """The buffer as ``out``/live_NN (NN counts the writes), messages in order of arrival."""
         with self._lock:
             msgs = list(self._msgs)
         if not msgs:
@@ -191,7 +191,7 @@ class LiveBuffer:
                              "a replay running?)")
         out.mkdir(parents=True, exist_ok=True)
         self._written += 1
-        bag = out / f"live_{self._written:02d}.bag"
+        bag = out / f"live_{self._written:02d}"
         if bag.exists():
             shutil.rmtree(bag)
         with RawBagWriter(bag) as w:

@@ -3,8 +3,9 @@
     hexapod-replay BAG [--rate X] [--topics T [T ...]] [--loop] [--delay S] [--wait-subscribers S] [--quiet]
 
 BAG is a bag directory (with metadata.yaml) or its .mcap file. ``--rate 1`` (default) keeps the recorded spacing of
-the log times, ``--rate X`` divides it by X, ``--rate 0`` publishes as fast as possible. ``/hexapod/setup`` (and any
-topic recorded from transient-local publishers) is published transient local. Progress goes to stderr every second
+the log times, ``--rate X`` divides it by X, ``--rate 0`` publishes as fast as possible. Each topic is offered the QoS
+stored in the bag (the contract's where it stores none): ``/hexapod/setup`` (and any topic recorded from
+transient-local publishers) is published transient local, so late joiners get it. Progress goes to stderr every second
 (``--quiet``: only the summary). ROS arguments may follow ``--ros-args``.
 
 Exit status: 0 done, 2 bad bag or arguments (the message names the bag and the fault), 130 interrupted.

@@ -10,7 +10,8 @@ What it records
     with another type than the contract's is refused (never recorded). Types not in the Jazzy typestore or
     ``hexapod_msgs`` are registered from ``<prefix>/share/<pkg>/msg/<Type>.msg`` (:class:`RawBagWriter`). The
     publishers' offered QoS profiles are stored in ``metadata.yaml`` (``offered_qos_profiles``, as rosbag2 does:
-    :func:`offered_qos`) so that replay offers them again.
+    :func:`offered_qos`; the contract's when none is known, :func:`hexapod_ros.io.bags.contract_qos`) so that replay
+    offers them again (``/hexapod/setup`` latched).
 
 What is written
     The wire bytes (the CDR the publisher sent, never re-serialized), at the log time the node gives (the time of
@@ -59,7 +60,7 @@ from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, Qo
 from hexapod_ros.contract import (CONTRACT_TOPICS, IMU_TOPIC, MEASURED_POSE_TOPIC, SAMPLE_BLOCK_TYPE,
                                   TOPIC_TYPES, TRIGGER_EDGE_TOPIC)
 from hexapod_ros.core.sample_gaps import GapCounter
-from hexapod_ros.io.bags import BagError, RawBagWriter, sample_block_info
+from hexapod_ros.io.bags import INFINITE, BagError, RawBagWriter, sample_block_info
 
 __all__ = ["RecordingSession", "TopicRecord", "CONTRACT_TYPES", "OPTIONAL_TOPICS", "EXIT_WRITE_FAILED",
            "recorded_topics", "offered_qos", "oserror_text"]
@@ -71,7 +72,7 @@ CONTRACT_TYPES = {t: TOPIC_TYPES[t] for t in CONTRACT_TOPICS + OPTIONAL_TOPICS}
 
 EXIT_WRITE_FAILED = 1       # the process's exit status after a write failure (run_node returns exit_status)
 
-_INFINITE = QosTime(0x7FFFFFFF, 0xFFFFFFFF)
+_INFINITE = INFINITE          # as rosbag2 (Jazzy) stores an infinite duration: RMW_DURATION_INFINITE
 
 
 def recorded_topics(extra=()) -> list[str]:
@@ -89,7 +90,8 @@ def offered_qos(profile) -> Qos:
     ``history``, ``reliability``, ``durability``, ``liveliness`` enums by name, durations with ``nanoseconds``)."""
     def t(d):
         ns = d.nanoseconds
-        # rclpy reports "infinite" as 0 or as the RMW's maximum; rosbag2 stores infinite as 0x7fffffff.0xffffffff
+        # rclpy reports "infinite" as 0 or as the RMW's maximum (Foxy's Fast DDS: 0x7fffffff.0xffffffff s);
+        # rosbag2 (Jazzy) stores it as RMW_DURATION_INFINITE, 9223372036.854775807 s
         if ns <= 0 or ns >= 0x7FFFFFFF * 10**9:
             return _INFINITE
         return QosTime(ns // 10**9, ns % 10**9)

@@ -7,9 +7,11 @@ The stored CDR bytes are published as they are (``Publisher.publish(bytes)``, i.
 deserialized or re-stamped, so the header stamps are the recorded ones. Messages go out in log-time order; message k
 is due ``(log_time_k - log_time_0) / rate`` after the start (``rate`` 0: as fast as possible). QoS per topic: the
 offered QoS profiles stored in the bag's metadata (reliable unless one was best effort; transient local when all
-were, and always for ``/hexapod/setup``), keep last ``max(depth, queue_depth)``; a transient-local topic keeps its
-last messages for late subscribers while the node lives (:func:`hexapod_ros.nodes.bag_qos.publisher_qos`). Before
-exiting, the node waits (``ack_timeout_s``) until every reliable message was acknowledged by the subscribers.
+were, and always for ``/hexapod/setup``), keep last ``max(depth, queue_depth)``; with no profile stored (an old
+simulated bag), the contract's (:func:`hexapod_ros.io.bags.contract_qos`). A transient-local topic keeps its last
+messages for late subscribers while the node lives (:func:`hexapod_ros.nodes.bag_qos.publisher_qos`). Before
+exiting, the node waits (``ack_timeout_s``) until every reliable message was acknowledged by the subscribers. A bag
+directory named ``*.bag`` (the old names) is read through its ``.mcap``.
 """
 from __future__ import annotations
 
@@ -24,7 +26,7 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from hexapod_ros.io.bags import BagError, open_reader, typestore
+from hexapod_ros.io.bags import BagError, contract_qos_profiles, open_reader, typestore
 from hexapod_ros.io.config import ConfigError, check_ranges
 from hexapod_ros.nodes.bag_qos import import_message_type, publisher_qos
 from hexapod_ros.nodes.common import ParameterError, declare_parameters
@@ -73,7 +75,7 @@ class ReplayNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__("replay", **kwargs)
-        self.p = declare_parameters(self, PARAMETERS)
+        self.p = declare_parameters(self, PARAMETERS, RANGES)
         wanted = self.declare_parameter(
             "topics", Parameter.Type.STRING_ARRAY,
             ParameterDescriptor(type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True,
@@ -104,8 +106,8 @@ class ReplayNode(Node):
                 except ValueError as exc:
                     self.get_logger().warning(f"{c.topic}: {exc}: not replayed")
                     continue
-                offered = getattr(getattr(c, "ext", None), "offered_qos_profiles", [])
-                qos = publisher_qos(c.topic, offered, self.p["queue_depth"])
+                offered = getattr(getattr(c, "ext", None), "offered_qos_profiles", None)
+                qos = publisher_qos(c.topic, contract_qos_profiles(c.topic, offered), self.p["queue_depth"])
                 self.publishers_by_topic[c.topic] = self.create_publisher(cls, c.topic, qos)
             self.connections.append(c)
         if not self.connections:

@@ -5,7 +5,7 @@
 Service ``~/identify`` (hexapod_msgs/Identify) runs it on any bag. With ``live: true`` the node also buffers what the
 graph carries on the contract's four topics (the wire bytes, as the recorder does), so that it can be fed by the
 live graph or by ``hexapod-replay``; a request with ``bag: live`` (or ``live_idle_s`` after the last END with no new
-experiment) writes the buffer to ``<out_dir>/live_NN.bag`` and identifies that. Each result is published on
+experiment) writes the buffer to ``<out_dir>/live_NN`` and identifies that. Each result is published on
 ``~/result`` (std_msgs/String, the identification.json text, transient local: late joiners get the last one);
 ``/diagnostics`` reports idle/busy, the last bag, its delay and mean diagonal total mass, or the last error. The work
 is :class:`hexapod_ros.app.sysid_job.SysidJob`.

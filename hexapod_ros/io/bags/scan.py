@@ -22,6 +22,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from ruamel.yaml import YAML
 
 from hexapod_ros.io.bags.errors import BagError
+from hexapod_ros.io.bags.qos import contract_qos_profiles
 from hexapod_ros.io.bags.typestore import typestore
 
 __all__ = ["McapScan", "ScannedReader", "scan_mcap", "open_reader", "recover_bag"]
@@ -257,7 +258,8 @@ def open_reader(path, default_typestore=None):
 def recover_bag(path, out) -> tuple[Path, McapScan]:
     """Rewrite a bag cut short (see :func:`open_reader`) as a whole new bag ``out`` (a rosbag2 directory with its
     summary, index and metadata.yaml): every message up to the last complete chunk, same topics, types, offered
-    QoS and log times. ``out`` must not exist; the cut bag is left as it is."""
+    QoS (the contract's where the cut bag stored none) and log times. ``out`` must not exist; the cut bag is left as
+    it is."""
     p, _ = _resolve(path)
     f = _storage_file(p)
     if f is None or f.suffix != ".mcap":
@@ -282,7 +284,8 @@ def recover_bag(path, out) -> tuple[Path, McapScan]:
         for c in reader.connections:
             conns[c.id] = w.add_connection(c.topic, c.msgtype, typestore=reader.typestore,
                                            serialization_format=c.ext.serialization_format,
-                                           offered_qos_profiles=list(c.ext.offered_qos_profiles))
+                                           offered_qos_profiles=contract_qos_profiles(
+                                               c.topic, c.ext.offered_qos_profiles))
         for c, t, raw in reader.messages():
             w.write(conns[c.id], t, raw)
         w.close()

@@ -6,6 +6,11 @@ log-time order across topics when :meth:`BagWriter.flush` is called (and on clos
 them. The log time of a SampleBlock is the stamp of its last sample (when the block is complete), of an event or the
 set-up its stamp. Readers do not rely on that order: rosbags' and mcap's indexed MCAP readers return messages sorted
 by log time anyway, and :func:`hexapod_ros.io.bags.read_bag` sorts blocks by ``first_index``.
+
+Every topic is registered with its offered QoS profiles (metadata.yaml ``offered_qos_profiles`` and the MCAP
+channel's metadata, as rosbag2 stores them): the publishers' for :meth:`RawBagWriter.add_topic` when given, else what
+the project's publishers offer (:func:`hexapod_ros.io.bags.qos.contract_qos`), so that a replay (``ros2 bag play``,
+``hexapod-replay``) latches ``/hexapod/setup`` again.
 """
 from __future__ import annotations
 
@@ -27,6 +32,7 @@ from hexapod_ros.contract import (EVENT_TOPIC, EVENT_TYPE, IMU_FRAME, IMU_TOPIC,
                                   SAMPLE_BLOCK_TYPE, SETUP_TOPIC, STRING_TYPE, TRIGGER_EDGE_TOPIC, TRIGGER_EDGE_TYPE)
 from hexapod_ros.io.bags.codec import _NS, encode_sample_block
 from hexapod_ros.io.bags.errors import BagError
+from hexapod_ros.io.bags.qos import contract_qos_profiles
 from hexapod_ros.io.bags.typestore import typestore
 
 __all__ = ["BagWriter", "RawBagWriter"]
@@ -177,7 +183,8 @@ class BagWriter:
     def _connection(self, topic: str, msgtype: str):
         conn = self._connections.get(topic)
         if conn is None:
-            conn = self._writer.add_connection(topic, msgtype, typestore=self.typestore)
+            conn = self._writer.add_connection(topic, msgtype, typestore=self.typestore,
+                                               offered_qos_profiles=contract_qos_profiles(topic))
             self._connections[topic] = conn
         elif conn.msgtype != msgtype:
             raise BagError(f"{self.path}: topic {topic} carries {conn.msgtype}, cannot write a {msgtype} on it")
@@ -306,7 +313,8 @@ class RawBagWriter(BagWriter):
     recorder's: the wire bytes as the publisher sent them, never re-serialized)."""
 
     def add_topic(self, topic: str, msgtype: str, offered_qos=()) -> None:
-        """Register ``topic`` of ``msgtype`` (from its .msg text when the typestore lacks it)."""
+        """Register ``topic`` of ``msgtype`` (from its .msg text when the typestore lacks it) with the publishers'
+        ``offered_qos`` profiles (rosbags ``Qos``; none given: the contract's, :func:`.qos.contract_qos`)."""
         if topic in self._connections:
             if self._connections[topic].msgtype != msgtype:
                 raise BagError(f"{self.path}: topic {topic} carries {self._connections[topic].msgtype}, cannot "
@@ -318,8 +326,8 @@ class RawBagWriter(BagWriter):
             if text is None:
                 raise BagError(f"{self.path}: no message definition for {msgtype} (no share/.../{msgtype}.msg)")
             ts.register(get_types_from_msg(text, msgtype))
-        self._connections[topic] = self._writer.add_connection(topic, msgtype, typestore=ts,
-                                                               offered_qos_profiles=list(offered_qos))
+        self._connections[topic] = self._writer.add_connection(
+            topic, msgtype, typestore=ts, offered_qos_profiles=contract_qos_profiles(topic, offered_qos))
         self.write_metadata()               # a bag cut short still names its topics
 
     def write_raw(self, topic: str, log_time_ns: int, raw) -> None:
