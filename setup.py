@@ -1,11 +1,16 @@
 """ament_python package hexapod_ros.
 
 Two ways in, one file:
-- colcon build (ROS install): setup.cfg puts the console scripts in <prefix>/lib/hexapod_ros, data_files put
-  package.xml, the ament index marker and config/ under <prefix>/share, so `ros2 run hexapod_ros planner` works;
-- pip install -e . (the venv made by scripts/bootstrap.sh): pip writes the same console scripts to .venv/bin.
+- colcon build (ROS install): colcon finds this package at colcon/hexapod_ros/ (symlinks to the files of this folder;
+  the root's colcon.pkg makes colcon look inside the repository, where it also finds msg_defs/, the hexapod_msgs
+  package: docs/architecture.md, "Build"). setup.cfg puts the executables in <prefix>/lib/hexapod_ros and data_files
+  put package.xml, the ament index marker and config/ under <prefix>/share, so `ros2 run hexapod_ros planner` works;
+- pip install -e . (the venv made by scripts/bootstrap.sh): pip builds a wheel and writes only the hexapod-* command
+  line tools to .venv/bin. The node executables (planner, daq, runner, ...: names too generic for a PATH) are left
+  out of a wheel; in the venv a node runs as `python -m hexapod_ros.nodes.<node>`.
 """
 import os
+import sys
 from glob import glob
 
 from setuptools import find_packages, setup
@@ -13,9 +18,38 @@ from setuptools import find_packages, setup
 package_name = "hexapod_ros"
 here = os.path.dirname(os.path.abspath(__file__))
 
+#: the command line tools: console scripts everywhere (.venv/bin with pip, lib/hexapod_ros with colcon)
+CLI_SCRIPTS = [
+    "hexapod-plan = hexapod_ros.cli.plan:main",
+    "hexapod-multisine = hexapod_ros.cli.multisine:main",
+    "hexapod-sysid = hexapod_ros.cli.sysid:main",
+    "hexapod-replay = hexapod_ros.cli.replay:main",
+    "hexapod-run = hexapod_ros.cli.run:main",
+    "hexapod-track = hexapod_ros.cli.track:main",
+    "hexapod-bag = hexapod_ros.cli.bag:main",
+]
+#: the node executables, for `ros2 run hexapod_ros <node>` only (scripts/gen_node_docs.py reads these lines)
+NODE_SCRIPTS = [
+    "planner = hexapod_ros.nodes.planner:main",
+    "sysid = hexapod_ros.nodes.sysid:main",
+    "galil_bridge = hexapod_ros.nodes.galil_bridge:main",
+    "fake_galil = hexapod_ros.nodes.fake_galil:main",
+    "daq = hexapod_ros.nodes.daq:main",
+    "imu = hexapod_ros.nodes.imu:main",
+    "loadcell = hexapod_ros.nodes.loadcell:main",
+    "recorder = hexapod_ros.nodes.recorder:main",
+    "replay = hexapod_ros.nodes.replay:main",
+    "runner = hexapod_ros.nodes.runner:main",
+    "camera_tracker = hexapod_ros.nodes.camera_tracker:main",
+    "robot_state = hexapod_ros.nodes.robot_state:main",
+]
+# A wheel (pip install, pip install -e ., python -m build) is built through the PEP 517 backend, setuptools.build_meta;
+# colcon (and a plain `setup.py install` / `develop`) runs setup.py itself and gets the nodes in lib/hexapod_ros.
+building_wheel = "setuptools.build_meta" in sys.modules
+
 
 def share_files(pattern):
-    """Files under the repo root matching pattern, relative paths (setuptools wants them so)."""
+    """Files under the package folder matching pattern, relative paths (setuptools wants them so)."""
     return sorted(os.path.relpath(p, here) for p in glob(os.path.join(here, pattern), recursive=True) if os.path.isfile(p))
 
 
@@ -36,6 +70,7 @@ for sub, pattern in [
     ("config", "config/*.yaml"),
     ("config", "config/*.yml"),
     ("config", "config/*.cal"),
+    ("config/params", "config/params/*.yaml"),
     ("launch", "launch/*.py"),
     ("launch", "launch/*.xml"),
     ("launch", "launch/*.yaml"),
@@ -57,25 +92,6 @@ setup(
     license="Apache-2.0",
     python_requires=">=3.10",
     entry_points={
-        "console_scripts": [
-            "hexapod-plan = hexapod_ros.cli.plan:main",
-            "hexapod-multisine = hexapod_ros.cli.multisine:main",
-            "hexapod-sysid = hexapod_ros.cli.sysid:main",
-            "planner = hexapod_ros.nodes.planner:main",
-            "sysid = hexapod_ros.nodes.sysid:main",
-            "galil_bridge = hexapod_ros.nodes.galil_bridge:main",
-            "fake_galil = hexapod_ros.nodes.fake_galil:main",
-            "daq = hexapod_ros.nodes.daq:main",
-            "imu = hexapod_ros.nodes.imu:main",
-            "loadcell = hexapod_ros.nodes.loadcell:main",
-            "recorder = hexapod_ros.nodes.recorder:main",
-            "replay = hexapod_ros.nodes.replay:main",
-            "hexapod-replay = hexapod_ros.cli.replay:main",
-            "hexapod-run = hexapod_ros.cli.run:main",
-            "runner = hexapod_ros.nodes.runner:main",
-            "camera_tracker = hexapod_ros.nodes.camera_tracker:main",
-            "hexapod-track = hexapod_ros.cli.track:main",
-            "hexapod-bag = hexapod_ros.cli.bag:main",
-        ],
+        "console_scripts": CLI_SCRIPTS + ([] if building_wheel else NODE_SCRIPTS),
     },
 )

@@ -4,7 +4,7 @@
 #   2. pip install -r requirements.txt               (everything pinned)
 #   3. patch the wheels' exported CMake files        (/opt/python/cp311-cp311 paths of their build machine)
 #   4. cmake build + install of msg_defs/ (hexapod_msgs) into the venv prefix
-#   5. pip install -e . (hexapod_ros; console scripts land in .venv/bin)
+#   5. pip install -e . (hexapod_ros; the hexapod-* console scripts land in .venv/bin, the nodes do not)
 # Idempotent: each step keeps a stamp (sha256 of what it depends on) in .venv/.bootstrap/ and is skipped when
 # unchanged, so a run on a set-up tree takes a few milliseconds. Progress goes to stderr, logs to .venv/.bootstrap/.
 # Env: PYTHON=/path/to/python3.11 to choose the interpreter; BOOTSTRAP_FORCE=1 to redo every step;
@@ -159,16 +159,16 @@ if ! stamp_ok msg "$KEY_MSG"; then
 fi
 
 # 5. hexapod_ros itself, editable. Without build isolation, so the pinned setuptools builds it (and no index
-# access is needed). pip writes the console scripts to .venv/bin; setup.cfg's [develop]/[install] script
-# directories (the ROS lib/hexapod_ros layout for colcon) only apply to `setup.py develop/install`, not here.
+# access is needed). pip writes the hexapod-* console scripts to .venv/bin; the node executables (planner, daq, ...)
+# are left out of a wheel (setup.py) and run as `python -m hexapod_ros.nodes.<node>` here. setup.cfg's
+# [develop]/[install] script directories (the ROS lib/hexapod_ros layout for colcon) apply to colcon only.
 if ! stamp_ok pkg "$KEY_PKG"; then
     rm -f "$STATE/pkg"
     say "pip install -e . (hexapod_ros)"
     rm -rf "$ROOT"/hexapod_ros.egg-info
     run_logged pip-editable "$PY" -m pip install --disable-pip-version-check --no-build-isolation --no-deps -e "$ROOT"
-    for exe in hexapod-plan planner; do
-        [[ -x "$VENV/bin/$exe" ]] || die "console script .venv/bin/$exe missing after pip install -e ."
-    done
+    [[ -x "$VENV/bin/hexapod-plan" ]] || die "console script .venv/bin/hexapod-plan missing after pip install -e ."
+    [[ ! -e "$VENV/bin/planner" ]] || die ".venv/bin/planner after pip install -e .: node executables belong in lib/hexapod_ros"
     stamp_set pkg "$KEY_PKG"
 fi
 

@@ -167,6 +167,9 @@ SLOW: frozenset = frozenset({
     "test/test_sysid_input.py::test_noise_free_imu_reproduces_the_motion_with_tilt_and_lever_arm",  # 4 s
     "test/test_sysid_node.py::test_live_mode_identifies_what_a_replay_publishes",  # 8 s
     "test/test_tracking.py::test_bad_frames_give_no_pose_and_say_why",  # 6 s
+    "test/test_colcon_build.py::test_colcon_finds_both_packages_without_flags",  # the colcon build, 35 s
+    "test/test_colcon_build.py::test_the_sourced_install_imports_the_built_packages",
+    "test/test_colcon_build.py::test_every_executable_resolved_like_ros2_run_starts_answers_and_stops",  # 45 s
     "test/test_tracking.py::test_camera_calibration_from_board_views",  # 11 s
     "test/test_tracking.py::test_eye_to_hand_recovers_the_camera_in_the_base",  # 40 s
     "test/test_tracking.py::test_folder_and_video_backends_and_the_calibration_command",  # 22 s
