@@ -15,6 +15,7 @@ import argparse
 import json
 import math
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -32,6 +33,9 @@ from hexapod_ros.io.trajectory import PoseSequence, TrajectoryFileError, read_tr
 #: Largest sample rate (Hz) and trajectory length (samples) hexapod-plan writes: beyond, a typo, not a test.
 MAX_RATE_HZ = 100000.0
 MAX_SAMPLES = 10_000_000
+#: the FILE suffixes ``check`` reads (trajectories and pose sequences) and ``move`` reads (pose sequences)
+CHECK_SUFFIXES = (".csv", ".npz", ".yaml", ".yml")
+MOVE_SUFFIXES = (".yaml", ".yml")
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -132,7 +136,30 @@ def main(argv=None) -> int:
     return run("hexapod-plan", _main, args, out=getattr(args, "out", None))
 
 
+def check_file_argument(path, cmd: str) -> Path:
+    """Refuse, before anything is loaded or built (the clearance table takes ~36 s on first use), a FILE that
+    ``cmd`` (check, move) cannot read: missing, a directory, of another suffix, unreadable. Raises
+    :class:`TrajectoryFileError` naming the file."""
+    p = Path(path)
+    if not p.exists():
+        raise TrajectoryFileError(f"{p}: no such file")
+    if p.is_dir():
+        raise TrajectoryFileError(f"{p}: is a directory, not a trajectory file")
+    suffix = p.suffix.lower()
+    if cmd == "move" and suffix not in MOVE_SUFFIXES:
+        raise TrajectoryFileError(f"{p}: 'move' takes a pose sequence (.yaml)")
+    if suffix not in CHECK_SUFFIXES:
+        raise TrajectoryFileError(f"{p}: unknown trajectory format '{suffix}' (use .csv, .npz or .yaml)")
+    try:
+        with p.open("rb"):
+            pass
+    except OSError as exc:
+        raise TrajectoryFileError(f"{p}: cannot read: {exc.strerror or exc}") from None
+    return p
+
+
 def _main(args) -> int:
+    # the options' files first, then FILE (cheap checks, then its content), the clearance table last (expensive)
     if getattr(args, "out", None) is not None:
         check_out_file(args.out)
     hexapod = load_hexapod(args.config)
@@ -141,6 +168,11 @@ def _main(args) -> int:
         setup = load_setup(args.setup)
         check_setup_matches(setup, hexapod, args.setup)
         datum, payload = tuple(setup.motion_datum_in_platform), setup.payload
+    if args.cmd in ("check", "move"):
+        check_file_argument(args.file, args.cmd)
+    traj = read_trajectory_file(args.file) if args.cmd in ("check", "move") else None
+    if args.cmd == "move" and not isinstance(traj, PoseSequence):
+        raise TrajectoryFileError(f"{args.file}: 'move' takes a pose sequence (.yaml)")
     table = None if args.no_clearance else table_for_hexapod(hexapod, progress=not args.quiet)
     if args.cmd == "workspace":
         return _workspace(args, hexapod, datum, table)
@@ -148,10 +180,7 @@ def _main(args) -> int:
         t, P = sine_trajectory(args.dof, args.amplitude, args.frequency, args.periods, args.ramp, args.rate)
         report = check_trajectory(hexapod, t, P, datum_in_platform=datum, payload=payload, clearance_table=table)
         return _write_if_safe(args, t, P, report)
-    traj = read_trajectory_file(args.file)
-    if args.cmd == "move" or isinstance(traj, PoseSequence):
-        if not isinstance(traj, PoseSequence):
-            raise TrajectoryFileError(f"{args.file}: 'move' takes a pose sequence (.yaml)")
+    if isinstance(traj, PoseSequence):
         rate = args.rate if args.cmd == "move" else 1000.0
         t, P, report = plan_sequence(hexapod, traj.poses, sample_rate=rate, duration=traj.move_time_s,
                                      datum_in_platform=datum, payload=payload, clearance_table=table)

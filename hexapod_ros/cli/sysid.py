@@ -72,16 +72,47 @@ INPUT_CHOICES = INPUTS
 
 
 def _bar(total: int, desc: str, quiet: bool):
+    """``(step, close)`` of a tqdm bar on stderr that appears with the first ``step(done, total)``: whatever is
+    refused before the work begins (an option, a file, a bag that is not one) is one line, with no bar before it."""
     if quiet:
         return None, lambda: None
-    bar = tqdm(total=total, desc=desc, unit="exp", file=sys.stderr, leave=False)
-    state = {"n": 0}
+    state = {"n": 0, "bar": None}
 
     def step(done, tot):
+        bar = state["bar"]
+        if bar is None:
+            bar = state["bar"] = tqdm(total=tot, desc=desc, unit="exp", file=sys.stderr, leave=False)
         bar.total = tot
         bar.update(done - state["n"])
         state["n"] = done
-    return step, bar.close
+
+    def close():
+        if state["bar"] is not None:
+            state["bar"].close()
+    return step, close
+
+
+def check_bag_argument(path) -> Path:
+    """Refuse, before any progress bar or reading, a BAG argument that cannot be a bag: missing, a file that is not
+    ``.mcap`` or ``.db3``, a directory with neither ``metadata.yaml`` nor an ``.mcap`` file, or unreadable (what
+    ``hexapod_ros.io.bags`` then opens). Raises ConfigError naming it."""
+    p = check_in_path(path, "bag", directory_ok=True)
+    if p.is_dir():
+        meta = p / "metadata.yaml"
+        files = [meta] if meta.is_file() else sorted(p.glob("*.mcap"))
+        if not files:
+            raise ConfigError(f"{p}: not a bag: a directory with neither metadata.yaml nor an .mcap file")
+    else:
+        if p.suffix not in (".mcap", ".db3"):
+            raise ConfigError(f"{p}: not a bag: expected a bag directory (with metadata.yaml) or an .mcap file")
+        files = [p]
+    for f in files:
+        try:
+            with f.open("rb"):
+                pass
+        except OSError as exc:
+            raise ConfigError(f"{f}: cannot read: {exc.strerror or exc}") from None
+    return p
 
 
 def _delay_option(args):
@@ -117,6 +148,7 @@ def cmd_identify(args) -> int:
     check_out_dir(args.out)
     check_in_path(args.bag, "bag", directory_ok=True)
     _check_inputs(args)
+    check_bag_argument(args.bag)
     step, close = _bar(1, "identify", args.quiet)
     try:
         ident, _, pred = run_identify(args.bag, args.out, setup_file=args.setup, delay=delay, degree=args.degree,
@@ -324,7 +356,7 @@ def _params_text(params: dict, unc: dict) -> str:
 
 def cmd_diagnose(args) -> int:
     check_out_dir(args.out)
-    check_in_path(args.bag, "bag", directory_ok=True)
+    check_bag_argument(args.bag)
 
     def progress(msg):
         if not args.quiet:

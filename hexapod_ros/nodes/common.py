@@ -10,27 +10,26 @@ Nothing here knows about planning or hardware; each helper is a few lines that e
 - :func:`diagnostic_status`: a ``diagnostic_msgs/DiagnosticStatus`` from a dict of key-values; :class:`Diagnostics`
   publishes one on ``/diagnostics``.
 - :func:`qos`: the rclpy profile of a contract topic's QoS.
-- :func:`run_node`: the body of a node's ``main()`` (init, spin, clean shutdown on Ctrl-C or external shutdown).
+- :func:`run_node`: the body of a node's ``main()`` (init, spin, a quiet clean shutdown on Ctrl-C, SIGTERM or an
+  external shutdown at any moment, construction included).
 """
 from __future__ import annotations
 
 import json
 import math
-import sys
-from typing import Any, Callable, Mapping
+from typing import Any, Mapping
 
 import numpy as np
-import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from hexapod_ros.contract import DIAGNOSTICS_TOPIC, QOS, SETPOINT_CHANNELS, SETPOINT_UNITS, TopicQos
 from hexapod_ros.io.config import ConfigError, check_ranges
+from hexapod_ros.nodes.node_main import run_node  # noqa: F401 - the nodes' main(), re-exported
 from hexapod_ros.nodes.sample_block import (SampleBlockError, as_float64_array, make_sample_block,  # noqa: F401
                                             parse_sample_block)
 
@@ -149,39 +148,3 @@ class Diagnostics:
         arr.header.stamp = self.node.get_clock().now().to_msg()
         arr.status = [diagnostic_status(self.name, hardware_id or self.hardware_id, level, message, values)]
         self._pub.publish(arr)
-
-
-# --------------------------------------------------------------------------------------------------------- main
-def run_node(make_node: Callable[[], Any], args=None, *, threads: int = 2) -> int:
-    """Init rclpy, build the node with ``make_node()``, spin it until Ctrl-C or shutdown, clean up.
-
-    Returns the exit status: 0 after a normal or interrupted run, 2 when the node could not be built (its
-    constructor has logged why), else the node's own ``exit_status`` when it sets one (the recorder: 1 after a
-    write failure). ``threads`` > 1 spins a MultiThreadedExecutor (callback groups decide what may run
-    concurrently), 1 a SingleThreadedExecutor.
-    """
-    rclpy.init(args=args)
-    node = None
-    status = 0
-    try:
-        node = make_node()
-        executor = MultiThreadedExecutor(num_threads=threads) if threads > 1 else SingleThreadedExecutor()
-        executor.add_node(node)
-        try:
-            executor.spin()
-        finally:
-            executor.shutdown()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ParameterError, ValueError, OSError) as exc:
-        if node is None:  # construction failed; the node logged it, say it once more on stderr for scripts
-            print(f"error: {exc}", file=sys.stderr)
-            status = 2
-        else:
-            raise
-    finally:
-        if node is not None:
-            node.destroy_node()
-            status = status or int(getattr(node, "exit_status", 0) or 0)
-        rclpy.try_shutdown()
-    return status
