@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Bring the environment up to date, then run the WHOLE test suite (no arguments), the fast subset (--fast), or a
-# piece of it (pytest arguments): scripts/test.sh [--fast] [pytest args...]
+# piece of it (pytest arguments): scripts/test.sh [--fast | --colcon] [pytest args...]. The whole suite leaves out
+# the colcon build (marker colcon, about 2 minutes on 2 cores): scripts/test.sh --colcon runs it.
 # setup.cfg's addopts make plain `pytest` the fast subset (-m "not slow"); -m "" here selects every test again, and a
 # -m among the arguments comes later and wins (e.g. `scripts/test.sh -m "not slow"`, `scripts/test.sh -m dds`).
 set -euo pipefail
@@ -15,6 +16,10 @@ if [[ "${1:-}" == "--fast" ]]; then  # the fast subset: what plain pytest runs (
     shift
     exec "${PYTEST[@]}" test/ "$@"
 fi
+if [[ "${1:-}" == "--colcon" ]]; then  # the colcon build of the repository and every executable started (~2 min)
+    shift
+    exec "${PYTEST[@]}" -m colcon test/ "$@"
+fi
 if [[ $# -gt 0 ]]; then  # a piece of the suite: every marker selected unless the arguments give a -m
     exec "${PYTEST[@]}" -m "" test/ "$@"
 fi
@@ -24,15 +29,15 @@ fi
 LOG="$(mktemp -t hexapod_launch_free.XXXXXX)"
 trap 'rm -f "$LOG"' EXIT
 t0=$SECONDS
-"${PYTEST[@]}" -m "not dds and not realtime" test/ >"$LOG" 2>&1 &
+"${PYTEST[@]}" -m "not dds and not realtime and not colcon" test/ >"$LOG" 2>&1 &
 free_pid=$!
 status=0
 echo "test: DDS tests (beside the launch-free ones)" >&2
-"${PYTEST[@]}" -m "dds and not realtime" test/ || status=1
+"${PYTEST[@]}" -m "dds and not realtime and not colcon" test/ || status=1
 wait "$free_pid" || status=1
 echo "test: launch-free tests" >&2
 cat "$LOG"
 echo "test: realtime tests (alone)" >&2
-"${PYTEST[@]}" -m "realtime" test/ || status=1
+"${PYTEST[@]}" -m "realtime and not colcon" test/ || status=1
 echo "test: the whole suite took $((SECONDS - t0)) s; $([[ $status == 0 ]] && echo passed || echo FAILED)" >&2
 exit "$status"

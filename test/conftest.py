@@ -222,6 +222,8 @@ def pytest_collection_modifyitems(config, items):
         base = item.nodeid.split("[")[0]
         if base in SLOW or base.split("::")[0] in SLOW:
             item.add_marker(pytest.mark.slow)
+        if "workspace" in item.fixturenames and item.nodeid.startswith("test/test_colcon_build.py"):
+            item.add_marker(pytest.mark.colcon)
 
 
 def pytest_sessionfinish(session, exitstatus):
