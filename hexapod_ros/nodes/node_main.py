@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import _thread
 import ctypes
+import gc
 import signal
 import sys
 import threading
@@ -50,8 +51,11 @@ class _Interrupt:
 
     def _quiet_unraisable(self, unraisable) -> None:
         """Our KeyboardInterrupt, swallowed where Python cannot raise it (a ctypes callback of numba's compiler),
-        is not reported as "Exception ignored ... Traceback": the repetition raises it again. Anything else is."""
-        if issubclass(unraisable.exc_type, KeyboardInterrupt) and self.interrupted:
+        is not reported as "Exception ignored ... Traceback": the repetition raises it again. Nor is the clean-up of
+        an rclpy object the interrupt cut short in its constructor (``Executor.__del__`` on a half-built executor).
+        Anything else is."""
+        if self.interrupted and (issubclass(unraisable.exc_type, KeyboardInterrupt)
+                                 or getattr(unraisable.object, "__module__", "").startswith("rclpy")):
             return
         self._unraisable(unraisable)
 
@@ -81,6 +85,8 @@ class _Interrupt:
         if self._repeater is not None:
             self._repeater.join(timeout=2 * self.REPEAT_S)
         if self._unraisable is not None:
+            if self.interrupted:
+                gc.collect()  # what the interrupt left half-built goes now, while the hook above still filters it
             sys.unraisablehook, self._unraisable = self._unraisable, None
         if not self._previous:
             return
