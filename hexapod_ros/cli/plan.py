@@ -26,6 +26,7 @@ from hexapod_ros.core.motion import minimum_jerk, plan_sequence
 from hexapod_ros.core.workspace import range_of_motion
 from hexapod_ros.io.clearance_file import table_for_hexapod
 from hexapod_ros.io.hexapod_file import load_hexapod
+from hexapod_ros.io.paths import check_readable
 from hexapod_ros.io.setup import check_setup_matches, load_setup
 from hexapod_ros.io.trajectory import PoseSequence, TrajectoryFileError, read_trajectory_file, write_csv
 
@@ -150,11 +151,7 @@ def check_file_argument(path, cmd: str) -> Path:
         raise TrajectoryFileError(f"{p}: 'move' takes a pose sequence (.yaml)")
     if suffix not in CHECK_SUFFIXES:
         raise TrajectoryFileError(f"{p}: unknown trajectory format '{suffix}' (use .csv, .npz or .yaml)")
-    try:
-        with p.open("rb"):
-            pass
-    except OSError as exc:
-        raise TrajectoryFileError(f"{p}: cannot read: {exc.strerror or exc}") from None
+    check_readable(p, TrajectoryFileError)
     return p
 
 

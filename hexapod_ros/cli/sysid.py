@@ -59,6 +59,7 @@ from hexapod_ros.hardware.imu import RATE_RANGE as IMU_RATE_RANGE
 from hexapod_ros.io import hydro_file as hydro
 from hexapod_ros.io.config import ConfigError, read_text
 from hexapod_ros.io.design import load_design
+from hexapod_ros.io.paths import check_readable
 from hexapod_ros.io.diagnosis_plots import plot_line_ratios, plot_residual_spectra
 from hexapod_ros.io.setup import load_setup
 
@@ -107,11 +108,7 @@ def check_bag_argument(path) -> Path:
             raise ConfigError(f"{p}: not a bag: expected a bag directory (with metadata.yaml) or an .mcap file")
         files = [p]
     for f in files:
-        try:
-            with f.open("rb"):
-                pass
-        except OSError as exc:
-            raise ConfigError(f"{f}: cannot read: {exc.strerror or exc}") from None
+        check_readable(f, ConfigError)
     return p
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from hexapod_ros.io.config import ConfigError
 
-__all__ = ["check_out_dir", "check_out_file", "check_in_path"]
+__all__ = ["check_out_dir", "check_out_file", "check_in_path", "check_readable"]
 
 
 def check_out_dir(path, flag: str = "--out", *, new: bool = False) -> Path:
@@ -58,3 +58,12 @@ def check_in_path(path, what: str = "file", *, directory_ok: bool = False) -> Pa
     if p.is_dir() and not directory_ok:
         raise ConfigError(f"{p}: is a directory, not a {what}")
     return p
+
+
+def check_readable(path: Path, error=ValueError) -> None:
+    """Raise ``error("PATH: cannot read: why")`` unless ``path`` opens for reading."""
+    try:
+        with Path(path).open("rb"):
+            pass
+    except OSError as exc:
+        raise error(f"{path}: cannot read: {exc.strerror or exc}") from None
