@@ -192,6 +192,17 @@ def test_saturation_is_flagged_per_gauge(cal):
 
 
 # ------------------------------------------------------------------------------------------------- the DAQ
+def test_a_gauge_fault_covers_exactly_the_samples_it_names(cal):
+    fake = FakeDaqBackend(cal)
+    fake.add_gauge_fault(2, 20.0, 150, 450)
+    W = np.tile(W_REST, (100, 1))
+    flagged = sum(int(cal.saturated(fake.voltages(W, first))[:, 2].sum()) for first in range(0, 600, 100))
+    assert flagged == 300
+    assert not cal.saturated(fake.voltages(np.tile(W_REST, (600, 1)))).any()  # no index, no fault
+    with pytest.raises(DaqConfigError, match="gauge fault"):
+        fake.add_gauge_fault(6, 1.0, 0, 1)
+
+
 def test_sample_rates_are_the_ni9239s():
     assert check_sample_rate(50000.0) == 50000.0
     assert check_sample_rate(2000.0) == 2000.0

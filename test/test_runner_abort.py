@@ -139,15 +139,14 @@ def test_a_saturated_load_cell_aborts_or_is_recorded_and_left_out(design, tmp_pa
         runner, daq = g["runner"], g["daq"]
         worker, result = _run_in_thread(runner, path, dj)
         assert wait_for(lambda: _triggered(runner), 60.0)
-        # 0.2 s into period 0 (after the 1 s ramp-in) by the DAQ's own sample clock, counted from the trigger edge
-        # its counter located: the bridge says "triggered" before sample 0 is due, so a wall-clock sleep after it
-        # landed in the ramp-in or in period 0 as the host's load had it
+        # 0.2 s to 0.5 s into period 0 (after the 1 s ramp-in) by the DAQ's own sample indices, counted from the
+        # trigger edge its counter located: set and cleared by wall clock, the window's length was the host's load's
+        # (200 samples on a loaded CI host)
         assert wait_for(lambda: daq.monitor.matcher.last_edge_index is not None, 30.0)
-        at = lambda s: daq.monitor.matcher.last_edge_index + int(s * daq.sample_rate)  # noqa: E731
-        assert wait_for(lambda: (daq.monitor.gaps.next_index or 0) >= at(1.2), 30.0)
-        daq.backend.gauge_offset_v[2] = 20.0
-        assert wait_for(lambda: daq.monitor.gaps.next_index >= at(1.5), 10.0)
-        daq.backend.gauge_offset_v[2] = 0.0
+        edge = daq.monitor.matcher.last_edge_index
+        emitted = (daq.backend.blocks_emitted + daq.backend.blocks_dropped) * daq.backend.samples_per_callback
+        assert emitted < edge + int(1.2 * daq.sample_rate), (emitted, edge)  # the window not yet emitted
+        daq.backend.add_gauge_fault(2, 20.0, edge + int(1.2 * daq.sample_rate), edge + int(1.5 * daq.sample_rate))
         # the default runner would have aborted on it
         assert runner._abort_on_saturation is False and runner.fault() is None
         worker.join(timeout=60)
@@ -156,7 +155,7 @@ def test_a_saturated_load_cell_aborts_or_is_recorded_and_left_out(design, tmp_pa
     rec = read_bag(bag)
     assert [e[2] for e in rec.events] == [START, TRIGGER, END]
     sat = rec.streams[SATURATION_TOPIC]
-    assert sat.channels == ("saturated",) and 300 <= sat.data.sum() <= 1200, sat.data.sum()  # ~0.3 s at 2 kS/s
+    assert sat.channels == ("saturated",) and sat.data.sum() == 600, sat.data.sum()  # 0.3 s at 2 kS/s
     ident, _ = identify_bag(bag)
     doc = identification_json(ident)
     reasons = {e["reason"]: e["periods"] for e in doc["excluded_periods"]}

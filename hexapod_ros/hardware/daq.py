@@ -177,6 +177,10 @@ class FakeDaqBackend(DaqBackend):
 
     Overruns: the blocks numbered in ``drop_blocks`` (0 = the first) or the next ones after :meth:`drop_next` are
     lost — never delivered, so the next block's ``first_index`` jumps.
+
+    A gauge fault by sample index (:meth:`add_gauge_fault`): an extra offset on one gauge for samples ``[first,
+    stop)`` of the stream, so a test drives a gauge past its range for exactly the samples it names, whenever the
+    worker thread happens to emit them.
     """
 
     def __init__(self, calibration: Calibration, source: Callable[[np.ndarray], np.ndarray] | None = None, *,
@@ -196,6 +200,7 @@ class FakeDaqBackend(DaqBackend):
         self._rng = np.random.default_rng(seed)
         self._drop = set(int(b) for b in drop_blocks)
         self._drop_next = 0
+        self._gauge_faults: list[tuple[int, float, int, int]] = []
         self._lock = threading.Lock()
         self._started = threading.Event()  # the stream's start is known (at once, or the start trigger's edge)
         self._halt = threading.Event()
@@ -267,12 +272,24 @@ class FakeDaqBackend(DaqBackend):
         with self._lock:
             self._drop_next += int(n)
 
+    def add_gauge_fault(self, gauge: int, volts: float, first: int, stop: int) -> None:
+        """Add ``volts`` to gauge ``gauge`` (0-5) on samples ``first`` to ``stop - 1`` of the current stream."""
+        if not 0 <= int(gauge) < 6 or not np.isfinite(volts) or int(stop) < int(first):
+            raise DaqConfigError(f"gauge fault: expected gauge 0-5, finite volts, first <= stop; "
+                                 f"got {gauge!r}, {volts!r}, {first!r}, {stop!r}")
+        with self._lock:
+            self._gauge_faults.append((int(gauge), float(volts), int(first), int(stop)))
+
     def voltages(self, wrench, first_index: int | None = None) -> np.ndarray:
         """The gauge voltages (n, 6) this fake produces for true wrenches (n, 6), noise included: drawn for the
         samples from ``first_index`` on (the same samples always get the same noise) or, without it, from the
         backend's running generator."""
         W = np.asarray(wrench, dtype=float)
         V = self.calibration.volts(W, bias=np.zeros(6)) * self.gauge_gain + self.gauge_offset_v
+        if first_index is not None and self._gauge_faults:
+            idx = int(first_index) + np.arange(len(V))
+            for gauge, volts, first, stop in list(self._gauge_faults):
+                V[(idx >= first) & (idx < stop), gauge] += volts
         if self.noise_v:
             rng = self._rng if first_index is None else np.random.default_rng([self.seed, int(first_index)])
             V = V + rng.standard_normal(V.shape) * self.noise_v
