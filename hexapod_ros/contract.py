@@ -46,6 +46,20 @@ IMU_TYPE = "sensor_msgs/msg/Imu"
 DIAGNOSTICS_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
 
 # ------------------------------------------------------------------------------------------------- bag topics
+# The names below are the contract's: absolute, as a bag stores them whatever namespace the graph ran in. A node
+# creates its topics, services and clients under ``relative(NAME)``, resolved in its own namespace, so
+# ``--ros-args -r __ns:=/rig2`` moves a whole rig (``/rig2/loadcell/raw``) and two rigs share a domain.
+
+
+#: metadata.yaml ``custom_data`` key: the namespace the recorder heard the topics in ("/" for none)
+BAG_NAMESPACE_KEY = "hexapod_ros_namespace"
+
+
+def relative(name: str) -> str:
+    """The contract's absolute ``name`` as a relative ROS name (``/loadcell/raw`` -> ``loadcell/raw``)."""
+    return name[1:] if name.startswith("/") else name
+
+
 SETUP_TOPIC = "/hexapod/setup"
 EVENT_TOPIC = "/hexapod/experiment"
 SETPOINT_TOPIC = "/hexapod/setpoint"

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import ctypes
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -82,8 +83,13 @@ OPTIONS = (
     ("--keep-saturated", dict(action="store_true", help="do not abort on load-cell saturation: record through it "
                                                         f"(flagged on {SATURATION_TOPIC}; the identification "
                                                         "leaves those periods out)")),
+    ("--namespace", dict(default="/", help="the ROS namespace of every node this starts (e.g. /rig2): two rigs "
+                                           "share a domain; the bag keeps the contract's names")),
     ("--quiet", dict(action="store_true")),
 )
+
+#: a ROS namespace: "/" or /name[/name...], each name a letter or underscore then letters, digits, underscores
+_NAMESPACE = re.compile(r"/|(/[A-Za-z_][A-Za-z0-9_]*)+")
 
 
 def _params(**kw):
@@ -154,7 +160,8 @@ def fake_node_parameters(setup_file, fake_delay: float, noise_v: float, start_de
     ]
 
 
-def spawn_fake_nodes(setup_file, fake_delay: float, noise_v: float, log_path, track: bool = False) -> list:
+def spawn_fake_nodes(setup_file, fake_delay: float, noise_v: float, log_path, track: bool = False,
+                     namespace: str = "/") -> list:
     """Start the fake hardware's nodes (:func:`fake_node_parameters`), one process each, as an operator would with
     ``ros2 run``; their output goes to ``log_path``. Returns the processes (stop them with :func:`stop_processes`).
     The planner's sample 0 is due 5 s after acceptance: a 202 s trajectory is a 19 MB message between processes,
@@ -176,7 +183,7 @@ def spawn_fake_nodes(setup_file, fake_delay: float, noise_v: float, log_path, tr
                     break
                 except OSError:
                     time.sleep(0.1)
-        cmd = [sys.executable, "-m", f"hexapod_ros.nodes.{module}", "--ros-args"]
+        cmd = [sys.executable, "-m", f"hexapod_ros.nodes.{module}", "--ros-args", "-r", f"__ns:={namespace}"]
         for prm in params:
             cmd += ["-p", prm]
         # their own session: a terminal's Ctrl-C reaches hexapod-run alone, which aborts (the bridge's ~/stop
@@ -214,6 +221,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     say = (lambda *_: None) if args.quiet else (lambda m: print(f"hexapod-run: {m}", file=sys.stderr, flush=True))
     try:
+        if not _NAMESPACE.fullmatch(args.namespace):
+            raise ConfigError(f"--namespace {args.namespace!r}: not a ROS namespace (/ or /name, letters, digits, _)")
         campaign = load_campaign(args.design, args.setup, args.experiments)
         if Path(args.bag).exists():
             raise ConfigError(f"--bag {args.bag}: exists already, not overwriting")
@@ -231,7 +240,7 @@ def main(argv=None) -> int:
     procs = []
     if args.fake and not args.fake_in_process:
         log_path = Path(str(args.bag).rstrip("/") + ".nodes.log")
-        procs = spawn_fake_nodes(setup_file, args.fake_delay, args.noise_v, log_path, args.track)
+        procs = spawn_fake_nodes(setup_file, args.fake_delay, args.noise_v, log_path, args.track, args.namespace)
         say(f"started {len(procs)} fake hardware nodes, one process each (pids "
             f"{' '.join(str(p.pid) for p in procs)}; their logs in {log_path})")
     # our own SIGINT/SIGTERM handlers: rclpy's would shut the context down before the bridge could be stopped
@@ -244,10 +253,12 @@ def main(argv=None) -> int:
         if args.fake and args.fake_in_process:
             for module, params in fake_node_parameters(setup_file, args.fake_delay, args.noise_v, 0.5, args.track):
                 if module != "imu":  # 200 messages a second in the one interpreter: the IMU runs as a process only
-                    nodes.append(FAKE_NODE_CLASSES[module](parameter_overrides=_params(**params)))
+                    nodes.append(FAKE_NODE_CLASSES[module](parameter_overrides=_params(**params),
+                                                           namespace=args.namespace))
         recorder = RecorderNode(parameter_overrides=_params(
-            bag=str(args.bag), topics=[FEEDBACK_TOPIC, SATURATION_TOPIC] + (TRACK_TOPICS if args.track else [])))
-        runner = InProcessRunner(abort_on_saturation=not args.keep_saturated)
+            bag=str(args.bag), topics=[FEEDBACK_TOPIC, SATURATION_TOPIC] + (TRACK_TOPICS if args.track else [])),
+            namespace=args.namespace)
+        runner = InProcessRunner(abort_on_saturation=not args.keep_saturated, namespace=args.namespace)
         nodes += [recorder, runner]
 
         def on_signal(signum, _frame):

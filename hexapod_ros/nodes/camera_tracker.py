@@ -28,7 +28,7 @@ from rclpy.node import Node
 from std_srvs.srv import Trigger
 
 from hexapod_ros.app.camera_session import ERROR_CHANNELS, CameraSession
-from hexapod_ros.contract import SETPOINT_CHANNELS, SETPOINT_FRAME, SETPOINT_TOPIC, SETPOINT_UNITS
+from hexapod_ros.contract import SETPOINT_CHANNELS, SETPOINT_FRAME, SETPOINT_TOPIC, SETPOINT_UNITS, relative
 from hexapod_ros.core.tracking import BoardSpec, Camera, matrix_to_pose, quaternion_xyzw
 from hexapod_ros.hardware.camera import BACKENDS, CameraError, open_camera
 from hexapod_ros.io.camera_files import default_rig_geometry, load_camera_file, load_handeye_file
@@ -119,7 +119,7 @@ class CameraTrackerNode(Node):
         self._err_pub = self.create_publisher(SampleBlock, "~/pose_error", stream_qos(100))
         self._board_pub = self.create_publisher(SampleBlock, "~/board_pose", stream_qos(100))
         self._diagnostics = Diagnostics(self, "camera_tracker", p["backend"])
-        self.create_subscription(SampleBlock, SETPOINT_TOPIC, self._on_setpoint, qos(SETPOINT_TOPIC))
+        self.create_subscription(SampleBlock, relative(SETPOINT_TOPIC), self._on_setpoint, qos(SETPOINT_TOPIC))
         other = MutuallyExclusiveCallbackGroup()
         self.create_timer(p["diagnostics_period_s"], self._publish_diagnostics, callback_group=other)
         for name, call in (("~/take_sample", self.session.take_sample), ("~/compute", self.session.compute),

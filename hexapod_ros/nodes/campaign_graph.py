@@ -23,7 +23,7 @@ from hexapod_ros.app.abort_watch import WATCHED, AbortWatcher
 from hexapod_ros.app.campaign_loop import CampaignLoop, ExperimentOutcome, PlanAnswer, RunnerError
 from hexapod_ros.app.campaign_signals import CampaignSignals
 from hexapod_ros.contract import (BRIDGE_STATUS_TOPIC, CONTRACT_TOPICS, DIAGNOSTICS_TOPIC, EVENT_TOPIC,
-                                  SATURATION_TOPIC, SETUP_TOPIC, WRENCH_TOPIC)
+                                  SATURATION_TOPIC, SETUP_TOPIC, WRENCH_TOPIC, relative)
 from hexapod_ros.nodes.common import qos, stamp_at
 
 __all__ = ["CampaignRunner", "RunnerError", "ExperimentOutcome", "WATCHED"]
@@ -34,7 +34,7 @@ def _ns(stamp) -> int:
 
 
 class CampaignRunner(Node):
-    def __init__(self, *, planner: str = "/planner", bridge: str = "/galil_bridge", loadcell: str = "/loadcell",
+    def __init__(self, *, planner: str = "planner", bridge: str = "galil_bridge", loadcell: str = "loadcell",
                  recorder: str = "recorder", watch=WATCHED, abort_on_saturation: bool = True,
                  diagnostics_timeout_s: float = 10.0, error_grace_s: float = 10.0, **kwargs):
         super().__init__("runner", **kwargs)
@@ -50,13 +50,13 @@ class CampaignRunner(Node):
         self._tare = self.create_client(Trigger, f"{loadcell}/tare")
         self._bridge_stop = self.create_client(Trigger, f"{bridge}/stop")
         self._bridge_home = self.create_client(Trigger, f"{bridge}/home")
-        self._recorder_stop = self.create_client(Trigger, f"/{recorder}/stop") if recorder else None
-        self._setup_pub = self.create_publisher(String, SETUP_TOPIC, qos(SETUP_TOPIC))
-        self._event_pub = self.create_publisher(ExperimentEvent, EVENT_TOPIC, qos(EVENT_TOPIC))
+        self._recorder_stop = self.create_client(Trigger, f"{recorder}/stop") if recorder else None
+        self._setup_pub = self.create_publisher(String, relative(SETUP_TOPIC), qos(SETUP_TOPIC))
+        self._event_pub = self.create_publisher(ExperimentEvent, relative(EVENT_TOPIC), qos(EVENT_TOPIC))
         self.create_subscription(String, f"{bridge}/status", self._on_status, qos(BRIDGE_STATUS_TOPIC))
-        self.create_subscription(SampleBlock, WRENCH_TOPIC, self._on_wrench, qos(WRENCH_TOPIC))
-        self.create_subscription(SampleBlock, SATURATION_TOPIC, self._on_saturation, qos(SATURATION_TOPIC))
-        self.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, 100)
+        self.create_subscription(SampleBlock, relative(WRENCH_TOPIC), self._on_wrench, qos(WRENCH_TOPIC))
+        self.create_subscription(SampleBlock, relative(SATURATION_TOPIC), self._on_saturation, qos(SATURATION_TOPIC))
+        self.create_subscription(DiagnosticArray, relative(DIAGNOSTICS_TOPIC), self._on_diagnostics, 100)
 
     # ----------------------------------------------------------------- the watcher (the tests read its state here)
     @property

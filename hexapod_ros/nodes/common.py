@@ -27,7 +27,7 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from hexapod_ros.contract import DIAGNOSTICS_TOPIC, QOS, SETPOINT_CHANNELS, SETPOINT_UNITS, TopicQos
+from hexapod_ros.contract import DIAGNOSTICS_TOPIC, QOS, SETPOINT_CHANNELS, SETPOINT_UNITS, TopicQos, relative
 from hexapod_ros.io.config import ConfigError, check_ranges
 from hexapod_ros.nodes.node_main import run_node  # noqa: F401 - the nodes' main(), re-exported
 from hexapod_ros.nodes.sample_block import (SampleBlockError, as_float64_array, make_sample_block,  # noqa: F401
@@ -141,7 +141,7 @@ class Diagnostics:
 
     def __init__(self, node, name: str, hardware_id: str):
         self.node, self.name, self.hardware_id = node, name, hardware_id
-        self._pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
+        self._pub = node.create_publisher(DiagnosticArray, relative(DIAGNOSTICS_TOPIC), 10)
 
     def publish(self, level: str, message: str, values: Mapping[str, Any], hardware_id: str | None = None) -> None:
         arr = DiagnosticArray()

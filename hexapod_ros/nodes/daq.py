@@ -33,7 +33,7 @@ from std_msgs.msg import Header
 
 from hexapod_ros.app.daq_monitor import DaqMonitor
 from hexapod_ros.contract import (DIAGNOSTICS_TOPIC, EVENT_TOPIC, GAUGE_CHANNELS, GAUGE_UNITS, RAW_TOPIC,
-                                  TRIGGER_EDGE_TOPIC, TRIGGER_LINE_TOPIC, TRUTH_TOPIC, WRENCH_FRAME)
+                                  TRIGGER_EDGE_TOPIC, TRIGGER_LINE_TOPIC, TRUTH_TOPIC, WRENCH_FRAME, relative)
 from hexapod_ros.hardware.backend import OwnsBackend
 from hexapod_ros.hardware.daq import (DEFAULT_NI_CHANNELS, DEFAULT_NI_COUNTER, DEFAULT_NI_COUNTER_TERMINAL, DaqBackend,
                                       DaqConfigError, DaqError, FakeDaqBackend, check_sample_rate)
@@ -118,14 +118,14 @@ class DaqNode(OwnsBackend, Node):
 
         self._lock = threading.Lock()
         self.monitor = DaqMonitor(self.backend_name, self.sample_rate, self.block_size, self.trigger_source)
-        self._pub = self.create_publisher(SampleBlock, RAW_TOPIC, qos(RAW_TOPIC))
+        self._pub = self.create_publisher(SampleBlock, relative(RAW_TOPIC), qos(RAW_TOPIC))
         self._diagnostics = Diagnostics(self, "daq", "loadcell_daq")
-        self._edge_pub = self.create_publisher(TriggerEdge, TRIGGER_EDGE_TOPIC, qos(TRIGGER_EDGE_TOPIC))
-        self._event_sub = self.create_subscription(ExperimentEvent, EVENT_TOPIC, self._on_event, stream_qos(1000))
+        self._edge_pub = self.create_publisher(TriggerEdge, relative(TRIGGER_EDGE_TOPIC), qos(TRIGGER_EDGE_TOPIC))
+        self._event_sub = self.create_subscription(ExperimentEvent, relative(EVENT_TOPIC), self._on_event, stream_qos(1000))
         if isinstance(backend, FakeDaqBackend):  # the fake counter's wire from the fake controller
-            self.create_subscription(TriggerEdge, TRIGGER_LINE_TOPIC, self._on_line_edge, qos(TRIGGER_LINE_TOPIC))
+            self.create_subscription(TriggerEdge, relative(TRIGGER_LINE_TOPIC), self._on_line_edge, qos(TRIGGER_LINE_TOPIC))
         if self._twin is not None:  # the fake's true motion
-            self.create_subscription(SampleBlock, TRUTH_TOPIC, self._on_truth, qos(TRUTH_TOPIC))
+            self.create_subscription(SampleBlock, relative(TRUTH_TOPIC), self._on_truth, qos(TRUTH_TOPIC))
         self.create_timer(p["diagnostics_period_s"], self._publish_diagnostics)
         backend.start(self._on_block, self._on_error, self._on_edge)
         self.get_logger().info(f"daq: {self.backend_name}, {self.sample_rate:g} S/s, blocks of {self.block_size}, "

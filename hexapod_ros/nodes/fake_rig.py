@@ -6,7 +6,7 @@ from builtin_interfaces.msg import Time
 from hexapod_msgs.msg import SampleBlock, TriggerEdge
 
 from hexapod_ros.contract import (ACTUATOR_CHANNELS, ACTUATOR_UNITS, SERVO_STREAM, SETPOINT_FRAME, TRIGGER_LINE_TOPIC,
-                                  TRUTH_TOPIC)
+                                  TRUTH_TOPIC, relative)
 from hexapod_ros.nodes.common import make_sample_block, qos
 
 __all__ = ["FakeTruth", "FakeTriggerLine"]
@@ -27,7 +27,7 @@ class FakeTruth:
                              "every servo sample (log_every 1)")
         self.fake = fake
         self._since = None  # the last servo sample published
-        self._pub = node.create_publisher(SampleBlock, TRUTH_TOPIC, qos(TRUTH_TOPIC))
+        self._pub = node.create_publisher(SampleBlock, relative(TRUTH_TOPIC), qos(TRUTH_TOPIC))
         node.create_timer(period_s, self.publish, callback_group=callback_group)
 
     def publish(self) -> None:
@@ -47,7 +47,7 @@ class FakeTriggerLine:
 
     def __init__(self, node, fake, bit: int = 1, period_s: float = 0.01, callback_group=None):
         self.fake, self.bit, self._seen = fake, int(bit), 0
-        self._pub = node.create_publisher(TriggerEdge, TRIGGER_LINE_TOPIC, qos(TRIGGER_LINE_TOPIC))
+        self._pub = node.create_publisher(TriggerEdge, relative(TRIGGER_LINE_TOPIC), qos(TRIGGER_LINE_TOPIC))
         node.create_timer(period_s, self.publish, callback_group=callback_group)
 
     def publish(self) -> None:

@@ -33,7 +33,7 @@ from hexapod_ros.app.bridge.executor import BridgeExecutor, BridgeSetupError, va
 from hexapod_ros.contract import (ACTUATOR_CHANNELS, ACTUATOR_TRAJECTORY_TOPIC, ACTUATOR_UNITS, BRIDGE_STATUS_TOPIC,
                                   EVENT_TOPIC, FEEDBACK_TOPIC, JOINT_STATES_TOPIC, MEASURED_POSE_TOPIC,
                                   PLANNER_HEARTBEAT_TOPIC, SETPOINT_CHANNELS, SETPOINT_FRAME, SETPOINT_UNITS,
-                                  TRIGGER_EDGE_TOPIC, TRUTH_TOPIC)
+                                  TRIGGER_EDGE_TOPIC, TRUTH_TOPIC, relative)
 from hexapod_ros.hardware.galil import QUEUE_AHEAD_S
 from hexapod_ros.hardware.galil_protection import HEARTBEAT_TIMEOUT_S
 from hexapod_ros.hardware.galil_record import DR_MAX, DR_MIN
@@ -110,21 +110,21 @@ class GalilBridgeNode(Node):
         work, timers, watch = ReentrantCallbackGroup(), MutuallyExclusiveCallbackGroup(), \
             MutuallyExclusiveCallbackGroup()
         self._status_pub = self.create_publisher(String, "~/status", qos(BRIDGE_STATUS_TOPIC))
-        self._fb_pub = self.create_publisher(SampleBlock, FEEDBACK_TOPIC, qos(FEEDBACK_TOPIC))
-        self._js_pub = self.create_publisher(JointState, JOINT_STATES_TOPIC, 10)
+        self._fb_pub = self.create_publisher(SampleBlock, relative(FEEDBACK_TOPIC), qos(FEEDBACK_TOPIC))
+        self._js_pub = self.create_publisher(JointState, relative(JOINT_STATES_TOPIC), 10)
         self._diag = Diagnostics(self, "galil_bridge", "DMC-4080")
-        self._pose_pub = self.create_publisher(SampleBlock, MEASURED_POSE_TOPIC, qos(MEASURED_POSE_TOPIC))
-        self._edge_pub = self.create_publisher(TriggerEdge, TRIGGER_EDGE_TOPIC, qos(TRIGGER_EDGE_TOPIC))
+        self._pose_pub = self.create_publisher(SampleBlock, relative(MEASURED_POSE_TOPIC), qos(MEASURED_POSE_TOPIC))
+        self._edge_pub = self.create_publisher(TriggerEdge, relative(TRIGGER_EDGE_TOPIC), qos(TRIGGER_EDGE_TOPIC))
         why = ex.start_feed()
         if why:  # the bridge works as before, without the measured motion
             self.get_logger().warning(f"no {MEASURED_POSE_TOPIC}: {why}")
         else:
-            self.create_subscription(ExperimentEvent, EVENT_TOPIC, self._on_event, qos(EVENT_TOPIC),
+            self.create_subscription(ExperimentEvent, relative(EVENT_TOPIC), self._on_event, qos(EVENT_TOPIC),
                                      callback_group=watch)
-        self.create_subscription(ActuatorTrajectory, ACTUATOR_TRAJECTORY_TOPIC, self._on_trajectory,
+        self.create_subscription(ActuatorTrajectory, relative(ACTUATOR_TRAJECTORY_TOPIC), self._on_trajectory,
                                  qos(ACTUATOR_TRAJECTORY_TOPIC), callback_group=work)
         # the planner watchdog has its own group: a busy feedback poll must not make a live planner look stale
-        self.create_subscription(Header, PLANNER_HEARTBEAT_TOPIC, lambda _: ex.planner_heartbeat(),
+        self.create_subscription(Header, relative(PLANNER_HEARTBEAT_TOPIC), lambda _: ex.planner_heartbeat(),
                                  qos(PLANNER_HEARTBEAT_TOPIC), callback_group=watch)
         if p["planner_timeout_s"] > 0:
             self.create_timer(0.1, ex.watch_planner, callback_group=watch)

@@ -29,7 +29,8 @@ from hexapod_msgs.msg import SampleBlock
 from rclpy.node import Node
 from sensor_msgs.msg import Imu
 
-from hexapod_ros.contract import ACTUATOR_CHANNELS, ACTUATOR_UNITS, DIAGNOSTICS_TOPIC, IMU_FRAME, IMU_TOPIC, TRUTH_TOPIC
+from hexapod_ros.contract import (ACTUATOR_CHANNELS, ACTUATOR_UNITS, DIAGNOSTICS_TOPIC, IMU_FRAME, IMU_TOPIC,
+                                  TRUTH_TOPIC, relative)
 from hexapod_ros.hardware.backend import OwnsBackend
 from hexapod_ros.hardware.fake_timeline import now_ns
 from hexapod_ros.hardware.imu import BMI088_NOISE, FakeImu, ImuConfigError, ImuError, ImuNoise, ImuSamples
@@ -113,9 +114,9 @@ class ImuNode(OwnsBackend, Node):
         self._lost_reported = 0
         self._last_truth_mono: float | None = None
         self._last_error = ""
-        self._pub = self.create_publisher(Imu, IMU_TOPIC, qos(IMU_TOPIC))
+        self._pub = self.create_publisher(Imu, relative(IMU_TOPIC), qos(IMU_TOPIC))
         self._diagnostics = Diagnostics(self, "imu", "fake_imu")
-        self.create_subscription(SampleBlock, TRUTH_TOPIC, self._on_truth, qos(TRUTH_TOPIC))
+        self.create_subscription(SampleBlock, relative(TRUTH_TOPIC), self._on_truth, qos(TRUTH_TOPIC))
         self.create_timer(p["diagnostics_period_s"], self._publish_diagnostics)
         self.offset_ns = self.get_clock().now().nanoseconds - now_ns()  # ROS time - CLOCK_MONOTONIC, once
         self.backend.start(self._on_samples)

@@ -40,8 +40,8 @@ from std_srvs.srv import Trigger
 from hexapod_ros.app.loadcell_monitor import LoadcellMonitor
 from hexapod_ros.app.tare_guard import TareGuard, TareRefused
 from hexapod_ros.contract import (DIAGNOSTICS_TOPIC, GAUGE_CHANNELS, GAUGE_UNITS, RAW_TOPIC, SATURATION_CHANNELS,
-                                  SATURATION_TOPIC, SATURATION_UNITS, SETPOINT_CHANNELS, SETPOINT_TOPIC, SETPOINT_UNITS,
-                                  WRENCH_CHANNELS, WRENCH_FRAME, WRENCH_TOPIC, WRENCH_UNITS)
+                                  SATURATION_TOPIC, SATURATION_UNITS, SETPOINT_CHANNELS, SETPOINT_TOPIC,
+                                  SETPOINT_UNITS, WRENCH_CHANNELS, WRENCH_FRAME, WRENCH_TOPIC, WRENCH_UNITS, relative)
 from hexapod_ros.core.block_mean import BlockMean
 from hexapod_ros.io.ati_cal import load_loadcell_config
 from hexapod_ros.io.config import ConfigError
@@ -88,14 +88,14 @@ class LoadcellNode(Node):
         self.guard = TareGuard(cfg.tare_window_s, cfg.tare_settle_s, cfg.home_tolerance)
         self._viewer_mean = BlockMean(cfg.viewer_decimation)
 
-        self._wrench_pub = self.create_publisher(SampleBlock, WRENCH_TOPIC, qos(WRENCH_TOPIC))
-        self._sat_pub = self.create_publisher(SampleBlock, SATURATION_TOPIC, qos(SATURATION_TOPIC))
+        self._wrench_pub = self.create_publisher(SampleBlock, relative(WRENCH_TOPIC), qos(WRENCH_TOPIC))
+        self._sat_pub = self.create_publisher(SampleBlock, relative(SATURATION_TOPIC), qos(SATURATION_TOPIC))
         self._viewer_pub = self.create_publisher(WrenchStamped, "~/wrench_viewer", 10)
         self._diagnostics = Diagnostics(self, "loadcell", cfg.cal_file.serial)
         # the raw stream and the tare service in separate groups: a tare never waits behind a burst of blocks
-        self._raw_sub = self.create_subscription(SampleBlock, RAW_TOPIC, self._on_raw, qos(RAW_TOPIC),
+        self._raw_sub = self.create_subscription(SampleBlock, relative(RAW_TOPIC), self._on_raw, qos(RAW_TOPIC),
                                                  callback_group=MutuallyExclusiveCallbackGroup())
-        self._setpoint_sub = self.create_subscription(SampleBlock, SETPOINT_TOPIC, self._on_setpoint,
+        self._setpoint_sub = self.create_subscription(SampleBlock, relative(SETPOINT_TOPIC), self._on_setpoint,
                                                       qos(SETPOINT_TOPIC))
         self._tare_srv = self.create_service(Trigger, "~/tare", self._on_tare,
                                              callback_group=MutuallyExclusiveCallbackGroup())

@@ -26,9 +26,10 @@ from std_msgs.msg import Header, String
 
 from hexapod_ros.app.plan_requests import MODE_NAMES, PlanRequests
 from hexapod_ros.app.planning import TRAJECTORY, PlannerConfigError, configure_planner
-from hexapod_ros.contract import (ACTUATOR_CHANNELS, ACTUATOR_TRAJECTORY_TOPIC, BRIDGE_STATUS_TOPIC, DIAGNOSTICS_TOPIC,
-                                  FEEDBACK_TOPIC, PLANNER_HEARTBEAT_PERIOD_S, PLANNER_HEARTBEAT_TOPIC,
-                                  SETPOINT_CHANNELS, SETPOINT_FRAME, SETPOINT_TOPIC, SETPOINT_UNITS)
+from hexapod_ros.contract import (ACTUATOR_CHANNELS, ACTUATOR_TRAJECTORY_TOPIC, BRIDGE_STATUS_TOPIC,
+                                  DIAGNOSTICS_TOPIC, FEEDBACK_TOPIC, PLANNER_HEARTBEAT_PERIOD_S,
+                                  PLANNER_HEARTBEAT_TOPIC, SETPOINT_CHANNELS, SETPOINT_FRAME, SETPOINT_TOPIC,
+                                  SETPOINT_UNITS, relative)
 from hexapod_ros.io.config import ConfigError
 from hexapod_ros.nodes.common import (Diagnostics, ParameterError, SampleBlockError, as_float64_array,
                                       declare_parameters, make_sample_block, parse_sample_block, qos, run_node,
@@ -66,23 +67,23 @@ class PlannerNode(Node):
         requests = MutuallyExclusiveCallbackGroup()  # planning, one request at a time
         timers = MutuallyExclusiveCallbackGroup()  # pacing and diagnostics go on while a request is planned
         self._report_pub = self.create_publisher(String, "~/report", stream_qos(100))
-        self._traj_pub = self.create_publisher(ActuatorTrajectory, ACTUATOR_TRAJECTORY_TOPIC,
+        self._traj_pub = self.create_publisher(ActuatorTrajectory, relative(ACTUATOR_TRAJECTORY_TOPIC),
                                                qos(ACTUATOR_TRAJECTORY_TOPIC))
-        self._setpoint_pub = self.create_publisher(SampleBlock, SETPOINT_TOPIC, qos(SETPOINT_TOPIC))
+        self._setpoint_pub = self.create_publisher(SampleBlock, relative(SETPOINT_TOPIC), qos(SETPOINT_TOPIC))
         self._diagnostics = Diagnostics(self, "planner", "hexapod")
         self._diag_pub = self._diagnostics._pub  # the tests wait for its subscriber
         self.create_service(PlanMotion, "~/plan", self._on_plan, callback_group=requests)
         self._trajectory_sub = self.create_subscription(SampleBlock, "~/trajectory", self._on_trajectory,
                                                         stream_qos(10), callback_group=requests)
         self.create_timer(self.diagnostics_period_s, self._publish_diagnostics, callback_group=timers)
-        beat = self.create_publisher(Header, PLANNER_HEARTBEAT_TOPIC, qos(PLANNER_HEARTBEAT_TOPIC))
+        beat = self.create_publisher(Header, relative(PLANNER_HEARTBEAT_TOPIC), qos(PLANNER_HEARTBEAT_TOPIC))
         self.create_timer(PLANNER_HEARTBEAT_PERIOD_S,
                           lambda: beat.publish(Header(stamp=self.get_clock().now().to_msg())), callback_group=timers)
         # the bridge's outcome: a refused or aborted plan frees the slot and puts the current pose where the
         # platform is (the plan's start when it never moved, else the forward kinematics of the feedback)
-        self.create_subscription(String, BRIDGE_STATUS_TOPIC, self._on_bridge_status, qos(BRIDGE_STATUS_TOPIC),
+        self.create_subscription(String, relative(BRIDGE_STATUS_TOPIC), self._on_bridge_status, qos(BRIDGE_STATUS_TOPIC),
                                  callback_group=requests)
-        self.create_subscription(SampleBlock, FEEDBACK_TOPIC, self._on_feedback, stream_qos(10),
+        self.create_subscription(SampleBlock, relative(FEEDBACK_TOPIC), self._on_feedback, stream_qos(10),
                                  callback_group=timers)
         if self.pace_setpoints:
             period = max(0.001, min(0.01, 0.25 * self.block_size / self.planner.sample_rate))

@@ -27,7 +27,7 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from hexapod_ros.contract import DIAGNOSTICS_TOPIC
+from hexapod_ros.contract import BAG_NAMESPACE_KEY, DIAGNOSTICS_TOPIC, relative
 from hexapod_ros.io.recording_session import RecordingSession, TopicRecord, oserror_text
 from hexapod_ros.nodes.bag_qos import import_message_type, subscription_qos
 from hexapod_ros.nodes.common import Diagnostics, ParameterError, declare_parameters, run_node
@@ -78,6 +78,8 @@ class RecorderNode(Node):
         except OSError as exc:
             raise ParameterError(f"parameter 'bag': cannot create {bag}: {oserror_text(exc)}") from None
         self.bag = self.session.bag
+        # the bag keeps the contract's names; the namespace they were heard in goes into metadata.yaml
+        self.session.writer.set_custom_data(BAG_NAMESPACE_KEY, self.get_namespace())
         self.session.start()
         self._subs_group = ReentrantCallbackGroup()
         graph = MutuallyExclusiveCallbackGroup()
@@ -111,8 +113,10 @@ class RecorderNode(Node):
         if not pending:
             self._discovery_timer.cancel()
             return
-        for t, msgtype in s.discovered(pending, dict(self.get_topic_names_and_types())):
-            qos, offered = subscription_qos(self.get_publishers_info_by_topic(t), self.p["queue_depth"])
+        graph = dict(self.get_topic_names_and_types())
+        names = {t: self.resolve_topic_name(relative(t)) for t in pending}  # in this node's namespace
+        for t, msgtype in s.discovered(pending, {t: graph[n] for t, n in names.items() if n in graph}):
+            qos, offered = subscription_qos(self.get_publishers_info_by_topic(names[t]), self.p["queue_depth"])
             if qos is None:
                 continue
             try:
@@ -125,11 +129,12 @@ class RecorderNode(Node):
                 if s.failed_at is not None:
                     return
                 continue
-            rec.sub = self.create_subscription(msg_cls, t, self._callback(rec), qos, raw=True,
+            rec.sub = self.create_subscription(msg_cls, names[t], self._callback(rec), qos, raw=True,
                                                callback_group=self._subs_group,
                                                event_callbacks=SubscriptionEventCallbacks(
                                                    message_lost=lambda info: s.add_lost(info.total_count_change)))
-            self.get_logger().info(f"recording {t} ({msgtype}, {qos.reliability.name.lower()}, "
+            heard = "" if names[t] == t else f" heard on {names[t]}"
+            self.get_logger().info(f"recording {t}{heard} ({msgtype}, {qos.reliability.name.lower()}, "
                                    f"{qos.durability.name.lower()}, depth {qos.depth})")
 
     def _callback(self, rec: TopicRecord):

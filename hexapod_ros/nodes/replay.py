@@ -26,6 +26,7 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from hexapod_ros.contract import relative
 from hexapod_ros.io.bags import BagError, contract_qos_profiles, open_reader, typestore
 from hexapod_ros.io.config import ConfigError, check_ranges
 from hexapod_ros.nodes.bag_qos import import_message_type, publisher_qos
@@ -108,7 +109,7 @@ class ReplayNode(Node):
                     continue
                 offered = getattr(getattr(c, "ext", None), "offered_qos_profiles", None)
                 qos = publisher_qos(c.topic, contract_qos_profiles(c.topic, offered), self.p["queue_depth"])
-                self.publishers_by_topic[c.topic] = self.create_publisher(cls, c.topic, qos)
+                self.publishers_by_topic[c.topic] = self.create_publisher(cls, relative(c.topic), qos)
             self.connections.append(c)
         if not self.connections:
             self.reader.close()

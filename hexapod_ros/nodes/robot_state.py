@@ -24,7 +24,7 @@ from hexapod_ros.app.rig_view import RigView
 from hexapod_ros.app.robot_description import joint_names, urdf
 from hexapod_ros.contract import (ACTUATOR_CHANNELS, ACTUATOR_UNITS, FEEDBACK_TOPIC, JOINT_STATES_TOPIC,
                                   ROBOT_DESCRIPTION_TOPIC, SETPOINT_CHANNELS, SETPOINT_FRAME, SETPOINT_TOPIC,
-                                  SETPOINT_UNITS)
+                                  SETPOINT_UNITS, relative)
 from hexapod_ros.core.tracking import quaternion_xyzw
 from hexapod_ros.io.config import ConfigError
 from hexapod_ros.io.hexapod_file import load_hexapod
@@ -66,13 +66,13 @@ class RobotStateNode(Node):
             raise ParameterError(f"parameter 'setup_file': {exc}") from None
         self.view = RigView(hexapod, p["rate_hz"], setup)
         self._names = joint_names()
-        self._urdf_pub = self.create_publisher(String, ROBOT_DESCRIPTION_TOPIC, qos(ROBOT_DESCRIPTION_TOPIC))
+        self._urdf_pub = self.create_publisher(String, relative(ROBOT_DESCRIPTION_TOPIC), qos(ROBOT_DESCRIPTION_TOPIC))
         self._urdf_pub.publish(String(data=urdf(hexapod)))
-        self._js_pub = self.create_publisher(JointState, JOINT_STATES_TOPIC, 10)
+        self._js_pub = self.create_publisher(JointState, relative(JOINT_STATES_TOPIC), 10)
         self._pose_pub = self.create_publisher(PoseStamped, "~/platform_pose", 10)
         self._sp_pub = self.create_publisher(PoseStamped, "~/setpoint_pose", 10)
-        self.create_subscription(SampleBlock, FEEDBACK_TOPIC, self._on_feedback, qos(FEEDBACK_TOPIC))
-        self.create_subscription(SampleBlock, SETPOINT_TOPIC, self._on_setpoint, qos(SETPOINT_TOPIC))
+        self.create_subscription(SampleBlock, relative(FEEDBACK_TOPIC), self._on_feedback, qos(FEEDBACK_TOPIC))
+        self.create_subscription(SampleBlock, relative(SETPOINT_TOPIC), self._on_setpoint, qos(SETPOINT_TOPIC))
         self._diagnostics = Diagnostics(self, "robot_state", "urdf")
         self.create_timer(p["diagnostics_period_s"], self._publish_diagnostics)
         self.get_logger().info(f"ready: {ROBOT_DESCRIPTION_TOPIC} published, {len(self._names)} joints on "

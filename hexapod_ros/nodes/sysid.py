@@ -22,7 +22,7 @@ from std_msgs.msg import String
 
 from hexapod_ros.app.sysid_job import JobResult, LiveBuffer, SysidJob, check_job_parameters
 from hexapod_ros.contract import (DIAGNOSTICS_TOPIC, EVENT_TOPIC, EVENT_TYPE, SAMPLE_BLOCK_TYPE, SETPOINT_TOPIC,
-                                  SETUP_TOPIC, STRING_TYPE, WRENCH_TOPIC)
+                                  SETUP_TOPIC, STRING_TYPE, WRENCH_TOPIC, relative)
 from hexapod_ros.io.config import ConfigError
 from hexapod_ros.nodes.common import (Diagnostics, ParameterError, declare_parameters, latched_qos, qos, run_node,
                                       stream_qos)
@@ -74,9 +74,9 @@ class SysidNode(Node):
     def _subscribe_live(self, group):
         for topic, cls, msgtype in LIVE_TOPICS:
             profile = stream_qos(LIVE_DEPTH) if topic == EVENT_TOPIC else qos(topic)
-            self.create_subscription(cls, topic, lambda raw, t=topic, m=msgtype: self._live.add(t, m, raw), profile,
-                                     raw=True)
-        self.create_subscription(ExperimentEvent, EVENT_TOPIC, lambda msg: self._live.event(msg.kind),
+            self.create_subscription(cls, relative(topic), lambda raw, t=topic, m=msgtype: self._live.add(t, m, raw),
+                                     profile, raw=True)
+        self.create_subscription(ExperimentEvent, relative(EVENT_TOPIC), lambda msg: self._live.event(msg.kind),
                                  stream_qos(LIVE_DEPTH))
         if self.p["live_idle_s"] > 0:
             self.create_timer(0.2, self._live_idle, callback_group=group)

@@ -6,6 +6,12 @@ SampleBlock definition is the contract's; otherwise rosbags deserializes them wi
 message definitions. Optional topics (contract v2): ``/hexapod/trigger_edge`` becomes ``Recording.trigger_edges``
 (a fraction outside [0, 1) is a warning, the edge ignored); ``/hexapod/measured_pose`` a :class:`Stream` like the
 setpoint's (other channels, units or frame: a warning, ignored); ``/imu/data`` ``Recording.imu``.
+
+Namespaces: the project's recorder writes the contract's names whatever namespace it ran in (the namespace is in
+metadata.yaml, ``custom_data: hexapod_ros_namespace``). A bag recorded with the graph's own names (``ros2 bag
+record`` beside a rig in ``/rig2``: ``/rig2/hexapod/experiment``) reads too: when ``/hexapod/experiment`` is absent
+and exactly one prefix ``P`` has ``P/hexapod/experiment``, the topics under ``P`` are read as the contract's
+(``Recording.namespace`` = ``P``).
 """
 from __future__ import annotations
 
@@ -44,6 +50,7 @@ class Recording:
     topics: dict = field(default_factory=dict)     # every topic of the bag -> (msgtype, message count)
     trigger_edges: list = field(default_factory=list)
     imu: ImuStream | None = None
+    namespace: str = ""                            # the prefix stripped from a graph-named bag's topics, or ""
 
 
 def read_bag(path, *, require=(EVENT_TOPIC, SETPOINT_TOPIC, WRENCH_TOPIC)) -> Recording:
@@ -72,11 +79,23 @@ def _fields(ts, msgtype: str):
     return out
 
 
+def _namespace(names) -> str:
+    """The one prefix P under which a graph-named bag has ``P/hexapod/experiment`` (see the module), or ""."""
+    names = set(names)
+    if EVENT_TOPIC in names:
+        return ""
+    found = {t[:-len(EVENT_TOPIC)] for t in names if t.endswith(EVENT_TOPIC) and len(t) > len(EVENT_TOPIC)}
+    return found.pop() if len(found) == 1 and next(iter(found)).startswith("/") else ""
+
+
 def _read(reader, where: str, project, warnings: list, require) -> Recording:
     ts = reader.typestore
+    ns = _namespace(c.topic for c in reader.connections)
+    name = {c.topic: c.topic[len(ns):] if ns and c.topic.startswith(ns + "/") else c.topic
+            for c in reader.connections}  # the bag's name -> the contract's
     by_topic: dict[str, list] = {}
     for c in reader.connections:
-        by_topic.setdefault(c.topic, []).append(c)
+        by_topic.setdefault(name[c.topic], []).append(c)
     topics = {t: (cs[0].msgtype, sum(c.msgcount for c in cs)) for t, cs in by_topic.items()}
     for t, want in _TOPIC_TYPES.items():
         if t in topics and any(c.msgtype != want for c in by_topic[t]):
@@ -114,19 +133,20 @@ def _read(reader, where: str, project, warnings: list, require) -> Recording:
     wanted = [c for t in [SETUP_TOPIC, EVENT_TOPIC, *block_topics, *optional] for c in by_topic.get(t, [])]
     try:
         for conn, _, raw in reader.messages(connections=wanted):
-            b = builders.get(conn.topic)
+            topic = name[conn.topic]
+            b = builders.get(topic)
             if b is not None:
                 b.add(raw)
-            elif conn.topic == EVENT_TOPIC:
+            elif topic == EVENT_TOPIC:
                 m = ts.deserialize_cdr(raw, EVENT_TYPE)
                 events.append((int(m.header.stamp.sec) * _NS + int(m.header.stamp.nanosec), str(m.experiment_id),
                                int(m.kind), str(m.design_json)))
-            elif conn.topic == TRIGGER_EDGE_TOPIC:
+            elif topic == TRIGGER_EDGE_TOPIC:
                 m = ts.deserialize_cdr(raw, TRIGGER_EDGE_TYPE)
                 edges.append(TriggerEdge(int(m.header.stamp.sec) * _NS + int(m.header.stamp.nanosec),
                                          str(m.experiment_id), str(m.stream), int(m.sample_index),
                                          float(m.fraction)))
-            elif conn.topic == IMU_TOPIC:
+            elif topic == IMU_TOPIC:
                 m = ts.deserialize_cdr(raw, IMU_TYPE)
                 la, av = m.linear_acceleration, m.angular_velocity
                 imu.append((int(m.header.stamp.sec) * _NS + int(m.header.stamp.nanosec), str(m.header.frame_id),
@@ -176,5 +196,5 @@ def _read(reader, where: str, project, warnings: list, require) -> Recording:
         else:
             good_edges.append(e)
     return Recording(Path(where), setups[0] if setups else None, events, streams, warnings, topics,
-                     sorted(good_edges, key=lambda e: e.stamp_ns), _imu_stream(where, imu, warnings))
+                     sorted(good_edges, key=lambda e: e.stamp_ns), _imu_stream(where, imu, warnings), ns)
 

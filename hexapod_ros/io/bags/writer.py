@@ -65,6 +65,14 @@ class BagWriter:
         self._seq = 0
         self.max_buffer_bytes = int(max_buffer_bytes)
         self._open = False
+        self.custom_data: dict[str, str] = {}
+
+    def set_custom_data(self, key: str, value: str) -> None:
+        """A ``custom_data`` entry of metadata.yaml (kept at close, as rosbag2 keeps its own)."""
+        self.custom_data[str(key)] = str(value)
+        self._writer.set_custom_data(str(key), str(value))
+        if self._open:
+            self.write_metadata()
 
     # context manager
     def open(self) -> "BagWriter":
@@ -171,7 +179,7 @@ class BagWriter:
             "compression_format": "", "compression_mode": "",
             "files": [{"path": self.mcap_path.name, "starting_time": {"nanoseconds_since_epoch": 0},
                        "duration": {"nanoseconds": 0}, "message_count": 0}],
-            "custom_data": {"hexapod_ros_state": state}, "ros_distro": "rosbags"}
+            "custom_data": {**self.custom_data, "hexapod_ros_state": state}, "ros_distro": "rosbags"}
         yaml = YAML(typ="safe")
         yaml.default_flow_style = False
         text = io.StringIO()
