@@ -72,7 +72,7 @@ def test_a_bag_with_the_graphs_names_reads_as_the_contracts(tmp_path):
 def _run(design: Path, bag: Path, ns: str, experiment: int, env: dict) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-c", "import sys; from hexapod_ros.cli.run import main; "
                              "sys.exit(main(sys.argv[1:]))", str(design), "--bag", str(bag), "--fake",
-                             "--namespace", ns, "--experiments", str(experiment), "--quiet"],
+                             "--namespace", ns, "--experiments", str(experiment)],
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
@@ -96,7 +96,8 @@ def test_two_fake_rigs_in_two_namespaces_share_a_domain(tmp_path, ros_domain):
     procs = {ns: _run(design, bag, ns, k, env) for k, (ns, bag) in enumerate(bags.items())}
     for ns, p in procs.items():
         out, _ = p.communicate(timeout=400)
-        assert p.returncode == 0, f"{ns}: {out[-3000:]}"
+        said = "\n".join(line for line in out.splitlines() if "recording /" not in line)
+        assert p.returncode == 0, f"{ns}: {said[-3000:]}"
     for k, (ns, bag) in enumerate(bags.items()):
         meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
         assert meta["custom_data"][C.BAG_NAMESPACE_KEY] == ns

@@ -190,9 +190,13 @@ class CampaignRunner(Node):
         if not self.recorder:
             return []
         deadline = time.monotonic() + timeout
+        ns = self.get_namespace()  # this rig's recorder: in this namespace, the topics resolved in it
+
+        def recorded(topic):
+            return any(i.node_name == self.recorder and i.node_namespace == ns
+                       for i in self.get_subscriptions_info_by_topic(self.resolve_topic_name(relative(topic))))
         while True:
-            missing = [t for t in topics
-                       if not any(i.node_name == self.recorder for i in self.get_subscriptions_info_by_topic(t))]
+            missing = [t for t in topics if not recorded(t)]
             if not missing or time.monotonic() > deadline or self.interrupted is not None:
                 return missing
             time.sleep(0.1)

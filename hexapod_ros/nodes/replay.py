@@ -10,8 +10,8 @@ offered QoS profiles stored in the bag's metadata (reliable unless one was best 
 were, and always for ``/hexapod/setup``), keep last ``max(depth, queue_depth)``; with no profile stored (an old
 simulated bag), the contract's (:func:`hexapod_ros.io.bags.contract_qos`). A transient-local topic keeps its last
 messages for late subscribers while the node lives (:func:`hexapod_ros.nodes.bag_qos.publisher_qos`). Before
-exiting, the node waits (``ack_timeout_s``) until every reliable message was acknowledged by the subscribers. A bag
-directory named ``*.bag`` (the old names) is read through its ``.mcap``.
+exiting, the node waits (``ack_timeout_s``) until every reliable message was acknowledged by the subscribers. Topics
+go out relative to the node's namespace. A bag directory named ``*.bag`` (the old names) is read through its ``.mcap``.
 """
 from __future__ import annotations
 
@@ -28,7 +28,6 @@ from rclpy.parameter import Parameter
 
 from hexapod_ros.contract import relative
 from hexapod_ros.io.bags import BagError, contract_qos_profiles, open_reader, typestore
-from hexapod_ros.io.config import ConfigError, check_ranges
 from hexapod_ros.nodes.bag_qos import import_message_type, publisher_qos
 from hexapod_ros.nodes.common import ParameterError, declare_parameters
 
@@ -83,10 +82,6 @@ class ReplayNode(Node):
                                 description="topics to replay (default: all of the bag)")).value or []
         if not self.p["bag"]:
             raise ParameterError("parameter 'bag': the bag to replay is required")
-        try:
-            check_ranges("parameter", self.p, RANGES)
-        except ConfigError as exc:
-            raise ParameterError(str(exc)) from None
         self.reader = open_bag(self.p["bag"])
         self.where = str(self.reader.paths[0]) if hasattr(self.reader, "paths") else self.p["bag"]
         wanted = [t if t.startswith("/") else "/" + t for t in wanted]
