@@ -57,3 +57,41 @@ def test_a_value_out_of_range_is_one_line(ctx, name, value, words):
         assert str(exc.value) == words
     finally:
         node.destroy_node()
+
+
+def test_a_writable_parameter_is_set_at_run_time_within_its_range(ctx):
+    """``writable`` names may be set while the node runs (as ``ros2 param set`` does): the returned dict follows;
+    out of range (also the excluded lower bound a ROS range cannot hold) or another type is refused, the rest
+    stays read-only."""
+    node = _node(ctx)
+    try:
+        p = declare_parameters(node, SPECS, RANGES, writable=("rate_hz",))
+        assert not node.describe_parameter("rate_hz").read_only and node.describe_parameter("depth").read_only
+        assert node.set_parameters([Parameter("rate_hz", value=800.0)])[0].successful
+        assert p["rate_hz"] == 800.0
+        for bad in (0.0, 2500.0, math.nan, 10):
+            r = node.set_parameters([Parameter("rate_hz", value=bad)])[0]
+            assert not r.successful, bad
+        assert p["rate_hz"] == 800.0
+        r = node.set_parameters([Parameter("rate_hz", value=0.0)])[0]
+        assert "expected a number more than 0 and at most 2000 Hz" in r.reason
+        assert not node.set_parameters([Parameter("depth", value=20)])[0].successful and p["depth"] == 10
+        with pytest.raises(ValueError, match="not declared"):
+            declare_parameters(_node(ctx), SPECS, RANGES, writable=("nope",))
+    finally:
+        node.destroy_node()
+
+
+def test_the_planners_start_delay_and_diagnostics_period_change_at_run_time(ctx):
+    from hexapod_ros.nodes.planner import PlannerNode
+    node = PlannerNode(context=ctx, parameter_overrides=[Parameter("use_clearance", value=False)])
+    try:
+        assert node.set_parameters([Parameter("start_delay_s", value=2.0)])[0].successful
+        assert node.requests.start_delay_s == 2.0
+        assert node.set_parameters([Parameter("diagnostics_period_s", value=0.25)])[0].successful
+        assert any(t.timer_period_ns == 250_000_000 for t in node.timers)
+        assert not node.set_parameters([Parameter("start_delay_s", value=-1.0)])[0].successful
+        assert node.requests.start_delay_s == 2.0
+        assert not node.set_parameters([Parameter("use_clearance", value=True)])[0].successful  # read-only
+    finally:
+        node.destroy_node()

@@ -454,7 +454,7 @@ def test_paced_setpoints_are_published_when_due(rig_factory):
 
 # ---------------------------------------------------------------------------------------------- construction errors
 @pytest.mark.parametrize("params, words", [
-    (dict(sample_rate=-5.0), ["'sample_rate'", "> 0"]),
+    (dict(sample_rate=-5.0), ["'sample_rate'", "more than 0"]),
     (dict(sample_rate=50.0), ["'sample_rate'", "minimum"]),
     (dict(sample_rate=1000), ["'sample_rate'", "double"]),
     (dict(block_size=0), ["'block_size'"]),

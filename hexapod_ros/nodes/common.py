@@ -22,7 +22,7 @@ from typing import Any, Mapping
 import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -46,11 +46,12 @@ class ParameterError(ValueError):
 
 
 # --------------------------------------------------------------------------------------------------- parameters
-def parameter_descriptor(default, description: str, rng: tuple | None = None) -> ParameterDescriptor:
-    """The read-only descriptor of a parameter, with its range (``(lo, hi, unit[, lo included])`` as
+def parameter_descriptor(default, description: str, rng: tuple | None = None,
+                         read_only: bool = True) -> ParameterDescriptor:
+    """The descriptor of a parameter (read-only unless told), with its range (``(lo, hi, unit[, lo included])`` as
     :func:`hexapod_ros.io.config.check_ranges` takes it) as a ``floating_point_range`` or ``integer_range`` so that
     ``ros2 param describe`` shows it. ROS ranges include both ends; an excluded ``lo`` is checked after."""
-    d = ParameterDescriptor(description=description, read_only=True,
+    d = ParameterDescriptor(description=description, read_only=read_only,
                             type=Parameter.Type.from_parameter_value(default).value)
     if rng is not None and isinstance(default, float):
         d.floating_point_range = [FloatingPointRange(from_value=-math.inf if rng[0] is None else float(rng[0]),
@@ -62,21 +63,26 @@ def parameter_descriptor(default, description: str, rng: tuple | None = None) ->
 
 
 def declare_parameters(node, specs: Mapping[str, tuple[Any, str]],
-                       ranges: Mapping[str, tuple] | None = None) -> dict[str, Any]:
-    """Declare read-only parameters ``{name: (default, description)}``, with the ``ranges`` of some
-    (:func:`parameter_descriptor`); the type is the default's type.
+                       ranges: Mapping[str, tuple] | None = None, writable=()) -> dict[str, Any]:
+    """Declare parameters ``{name: (default, description)}``, with the ``ranges`` of some
+    (:func:`parameter_descriptor`); the type is the default's type. Read-only but for the names in ``writable``:
+    those may be set at run time (``ros2 param set``), type and range checked; the returned dict follows them.
 
     Returns ``{name: value}``. A value of another type (e.g. ``sample_rate:=1000`` for a double) or out of its range
     raises :class:`ParameterError` that names the parameter, what was expected and what was given.
     """
     names = {bool: "bool", int: "integer", float: "double", str: "string"}
     ranges = ranges or {}
+    writable = set(writable)
+    unknown = writable - set(specs)
+    if unknown:
+        raise ValueError(f"writable parameters not declared: {sorted(unknown)}")
     out = {}
     for name, (default, description) in specs.items():
         ranged = ranges.get(name)
-        try:  # a ranged parameter is declared writable and without its range, checked, then locked with it
-            p = node.declare_parameter(name, default, ParameterDescriptor(description=description,
-                                                                          read_only=ranged is None))
+        try:  # a ranged parameter is declared writable and without its range, checked, then given its range
+            p = node.declare_parameter(name, default, ParameterDescriptor(
+                description=description, read_only=ranged is None and name not in writable))
         except InvalidParameterTypeException as exc:
             hint = " (write it with a decimal point, e.g. 1000.0)" if isinstance(default, float) else ""
             raise ParameterError(f"parameter '{name}': expected a {names.get(type(default), type(default).__name__)}"
@@ -88,9 +94,41 @@ def declare_parameters(node, specs: Mapping[str, tuple[Any, str]],
                 check_ranges("parameter", {name: p.value}, {name: ranged})
             except ConfigError as exc:
                 raise ParameterError(str(exc)) from None
-            node.set_descriptor(name, parameter_descriptor(default, description, ranged))
+            node.set_descriptor(name, parameter_descriptor(default, description, ranged, name not in writable))
         out[name] = p.value
+    if writable:
+        _follow(node, out, {n: ranges.get(n) for n in writable})
     return out
+
+
+def _follow(node, values: dict, ranges: Mapping[str, tuple | None]) -> None:
+    """Keep ``values`` up to date with the run-time sets of the parameters in ``ranges`` (checked by
+    :func:`check_ranges` first: the excluded lower bounds a ROS range cannot say)."""
+    def check(params):
+        for prm in params:
+            rng = ranges.get(prm.name)
+            if rng is not None:
+                try:
+                    check_ranges("parameter", {prm.name: prm.value}, {prm.name: rng})
+                except ConfigError as exc:
+                    return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def apply(params):
+        for prm in params:
+            if prm.name in ranges:
+                values[prm.name] = prm.value
+    node.add_on_set_parameters_callback(check)
+    node.add_post_set_parameters_callback(apply)
+
+
+def follow_period(node, timer, name: str = "diagnostics_period_s") -> None:
+    """Give ``timer`` the period of the writable parameter ``name`` (s) whenever it is set."""
+    def apply(params):
+        for prm in params:
+            if prm.name == name:
+                timer.timer_period_ns = int(round(prm.value * 1e9))
+    node.add_post_set_parameters_callback(apply)
 
 
 # ---------------------------------------------------------------------------------------------------------- QoS

@@ -44,21 +44,15 @@ PARAMETERS = {
     "realtime_priority": (30, "SCHED_FIFO priority of the fake's threads (0 = the default policy): a controller is "
                               "real-time hardware, its servo clock must not wait for a loaded host's scheduler"),
 }
+RANGES = {"port": (0, 65535, "", True), "motion_delay_s": (0, 10.0, "s", True), "truth_period_s": (0, 1.0, "s"),
+          "trigger_output": (1, 16, "(an output bit)", True), "trigger_period_s": (0, 1.0, "s"),
+          "realtime_priority": (0, 99, "", True)}
 
 
 class FakeGalilNode(Node):
     def __init__(self, own_process: bool = False, **kwargs):
         super().__init__("fake_galil", **kwargs)
-        p = self.p = declare_parameters(self, PARAMETERS)
-        if not 0 <= p["port"] <= 65535:
-            raise ParameterError(f"parameter 'port': expected 0..65535, got {p['port']}")
-        if not (p["truth_period_s"] > 0 and p["motion_delay_s"] >= 0):
-            raise ParameterError("parameters 'truth_period_s' (> 0) / 'motion_delay_s' (>= 0): "
-                                 f"got {p['truth_period_s']!r} / {p['motion_delay_s']!r}")
-        if not 1 <= p["trigger_output"] <= 16:
-            raise ParameterError(f"parameter 'trigger_output': expected an output bit 1..16, got {p['trigger_output']}")
-        if not p["trigger_period_s"] > 0:
-            raise ParameterError(f"parameter 'trigger_period_s': expected > 0, got {p['trigger_period_s']!r}")
+        p = self.p = declare_parameters(self, PARAMETERS, RANGES)
         try:
             hexapod = load_hexapod(p["hexapod_config"] or None)
         except (ConfigError, OSError) as exc:

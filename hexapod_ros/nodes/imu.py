@@ -38,7 +38,7 @@ from hexapod_ros.io.config import ConfigError
 from hexapod_ros.io.hexapod_file import load_hexapod
 from hexapod_ros.io.setup import check_setup_matches, load_setup
 from hexapod_ros.nodes.common import (Diagnostics, ParameterError, SampleBlockError, declare_parameters,
-                                      parse_sample_block, qos, run_node, stamp_at)
+                                      follow_period, parse_sample_block, qos, run_node, stamp_at)
 
 __all__ = ["ImuNode", "main", "PARAMETERS"]
 
@@ -78,7 +78,7 @@ class ImuNode(OwnsBackend, Node):
             raise ParameterError(str(exc)) if not isinstance(exc, ParameterError) else exc
 
     def _setup(self):
-        p = declare_parameters(self, PARAMETERS, RANGES)
+        p = declare_parameters(self, PARAMETERS, RANGES, ("diagnostics_period_s",))
         if p["backend"] != "fake":
             raise ParameterError(f"parameter 'backend': expected 'fake' (no real IMU driver in this project), got "
                                  f"{p['backend']!r}")
@@ -117,7 +117,7 @@ class ImuNode(OwnsBackend, Node):
         self._pub = self.create_publisher(Imu, relative(IMU_TOPIC), qos(IMU_TOPIC))
         self._diagnostics = Diagnostics(self, "imu", "fake_imu")
         self.create_subscription(SampleBlock, relative(TRUTH_TOPIC), self._on_truth, qos(TRUTH_TOPIC))
-        self.create_timer(p["diagnostics_period_s"], self._publish_diagnostics)
+        follow_period(self, self.create_timer(p["diagnostics_period_s"], self._publish_diagnostics))
         self.offset_ns = self.get_clock().now().nanoseconds - now_ns()  # ROS time - CLOCK_MONOTONIC, once
         self.backend.start(self._on_samples)
         b = self.backend

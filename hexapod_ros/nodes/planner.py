@@ -25,15 +25,15 @@ from rclpy.node import Node
 from std_msgs.msg import Header, String
 
 from hexapod_ros.app.plan_requests import MODE_NAMES, PlanRequests
-from hexapod_ros.app.planning import TRAJECTORY, PlannerConfigError, configure_planner
+from hexapod_ros.app.planning import MAX_SAMPLE_RATE_HZ, TRAJECTORY, PlannerConfigError, configure_planner
 from hexapod_ros.contract import (ACTUATOR_CHANNELS, ACTUATOR_TRAJECTORY_TOPIC, BRIDGE_STATUS_TOPIC,
                                   DIAGNOSTICS_TOPIC, FEEDBACK_TOPIC, PLANNER_HEARTBEAT_PERIOD_S,
                                   PLANNER_HEARTBEAT_TOPIC, SETPOINT_CHANNELS, SETPOINT_FRAME, SETPOINT_TOPIC,
                                   SETPOINT_UNITS, relative)
 from hexapod_ros.io.config import ConfigError
 from hexapod_ros.nodes.common import (Diagnostics, ParameterError, SampleBlockError, as_float64_array,
-                                      declare_parameters, make_sample_block, parse_sample_block, qos, run_node,
-                                      stamp_at, stream_qos)
+                                      declare_parameters, follow_period, make_sample_block, parse_sample_block, qos,
+                                      run_node, stamp_at, stream_qos)
 
 __all__ = ["PlannerNode", "main", "ACTUATOR_TRAJECTORY_TOPIC", "SETPOINT_TOPIC"]
 
@@ -48,6 +48,10 @@ PARAMETERS = {
     "use_clearance": (True, "check the U-joint yoke clearance (lookup table, cached on disk; first build ~30 s)"),
     "diagnostics_period_s": (1.0, f"s, period of the {DIAGNOSTICS_TOPIC} status (> 0)"),
 }
+RANGES = {"sample_rate": (0, MAX_SAMPLE_RATE_HZ, "Hz"), "block_size": (0, 1_000_000, "samples"),
+          "start_delay_s": (0, 3600.0, "s", True), "diagnostics_period_s": (0, 3600.0, "s")}
+#: settable at run time (the next plan's sample 0, the diagnostics' period); the rest is read-only
+WRITABLE = ("start_delay_s", "diagnostics_period_s")
 
 
 class PlannerNode(Node):
@@ -75,7 +79,9 @@ class PlannerNode(Node):
         self.create_service(PlanMotion, "~/plan", self._on_plan, callback_group=requests)
         self._trajectory_sub = self.create_subscription(SampleBlock, "~/trajectory", self._on_trajectory,
                                                         stream_qos(10), callback_group=requests)
-        self.create_timer(self.diagnostics_period_s, self._publish_diagnostics, callback_group=timers)
+        follow_period(self, self.create_timer(self.diagnostics_period_s, self._publish_diagnostics,
+                                              callback_group=timers))
+        self.add_post_set_parameters_callback(self._on_parameters)
         beat = self.create_publisher(Header, relative(PLANNER_HEARTBEAT_TOPIC), qos(PLANNER_HEARTBEAT_TOPIC))
         self.create_timer(PLANNER_HEARTBEAT_PERIOD_S,
                           lambda: beat.publish(Header(stamp=self.get_clock().now().to_msg())), callback_group=timers)
@@ -95,7 +101,7 @@ class PlannerNode(Node):
 
     # ------------------------------------------------------------------------------------------------ set-up
     def _configure(self):
-        p = declare_parameters(self, PARAMETERS)
+        p = declare_parameters(self, PARAMETERS, RANGES, WRITABLE)
         try:
             self.planner, self._setup_desc = configure_planner(p, log=self.get_logger().info,
                                                                debug=self.get_logger().debug)
@@ -107,6 +113,11 @@ class PlannerNode(Node):
         self.pace_setpoints = bool(p["pace_setpoints"])
         self.diagnostics_period_s = float(p["diagnostics_period_s"])
         self.limits_digest = self.planner.hexapod.digest()
+
+    def _on_parameters(self, params):
+        for prm in params:
+            if prm.name == "start_delay_s":
+                self.start_delay_s = self.requests.start_delay_s = float(prm.value)
 
     # ---------------------------------------------------------------------------------------------- requests
     def _on_plan(self, request, response):

@@ -30,7 +30,7 @@ from rclpy.parameter import Parameter
 from hexapod_ros.contract import BAG_NAMESPACE_KEY, DIAGNOSTICS_TOPIC, relative
 from hexapod_ros.io.recording_session import RecordingSession, TopicRecord, oserror_text
 from hexapod_ros.nodes.bag_qos import import_message_type, subscription_qos
-from hexapod_ros.nodes.common import Diagnostics, ParameterError, declare_parameters, run_node
+from hexapod_ros.nodes.common import Diagnostics, ParameterError, declare_parameters, follow_period, run_node
 
 try:  # std_srvs ships with ros-jazzy-common-interfaces
     from std_srvs.srv import Trigger
@@ -61,7 +61,7 @@ RANGES = {"queue_depth": (0, 1_000_000, "messages"), "discovery_period_s": (0, 6
 class RecorderNode(Node):
     def __init__(self, **kwargs):
         super().__init__("recorder", **kwargs)
-        self.p = declare_parameters(self, PARAMETERS, RANGES)
+        self.p = declare_parameters(self, PARAMETERS, RANGES, ("diagnostics_period_s",))
         extra = self.declare_parameter(
             "topics", Parameter.Type.STRING_ARRAY,
             ParameterDescriptor(type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True,
@@ -85,7 +85,7 @@ class RecorderNode(Node):
         graph = MutuallyExclusiveCallbackGroup()
         self._diag = Diagnostics(self, "recorder", "hexapod")
         self._discovery_timer = self.create_timer(self.p["discovery_period_s"], self._discover, callback_group=graph)
-        self.create_timer(self.p["diagnostics_period_s"], self._diagnostics, callback_group=graph)
+        follow_period(self, self.create_timer(self.p["diagnostics_period_s"], self._diagnostics, callback_group=graph))
         self.create_timer(0.1, self._check_failure, callback_group=graph)
         if Trigger is not None:
             self.create_service(Trigger, "~/stop", self._on_stop, callback_group=graph)

@@ -30,7 +30,7 @@ from hexapod_ros.io.config import ConfigError
 from hexapod_ros.io.hexapod_file import load_hexapod
 from hexapod_ros.io.setup import load_setup
 from hexapod_ros.nodes.common import (Diagnostics, ParameterError, SampleBlockError, declare_parameters,
-                                      parse_sample_block, qos, run_node, stamp_at)
+                                      follow_period, parse_sample_block, qos, run_node, stamp_at)
 
 __all__ = ["RobotStateNode", "main", "PARAMETERS"]
 
@@ -55,7 +55,7 @@ def _pose_msg(stamp_ns: int, T) -> PoseStamped:
 class RobotStateNode(Node):
     def __init__(self, **kwargs):
         super().__init__("robot_state", **kwargs)
-        p = declare_parameters(self, PARAMETERS, RANGES)
+        p = declare_parameters(self, PARAMETERS, RANGES, ("diagnostics_period_s",))
         try:
             hexapod = load_hexapod(p["hexapod_config"] or None)
         except ConfigError as exc:
@@ -74,7 +74,7 @@ class RobotStateNode(Node):
         self.create_subscription(SampleBlock, relative(FEEDBACK_TOPIC), self._on_feedback, qos(FEEDBACK_TOPIC))
         self.create_subscription(SampleBlock, relative(SETPOINT_TOPIC), self._on_setpoint, qos(SETPOINT_TOPIC))
         self._diagnostics = Diagnostics(self, "robot_state", "urdf")
-        self.create_timer(p["diagnostics_period_s"], self._publish_diagnostics)
+        follow_period(self, self.create_timer(p["diagnostics_period_s"], self._publish_diagnostics))
         self.get_logger().info(f"ready: {ROBOT_DESCRIPTION_TOPIC} published, {len(self._names)} joints on "
                                f"{JOINT_STATES_TOPIC} at {p['rate_hz']:g} Hz")
 
