@@ -40,17 +40,21 @@ def span(rng) -> str:
 
 def section() -> str:
     lines = [BEGIN, "", "## Parameters", "",
-             "Every parameter is read-only (declared once at start, typed by its default; a value of another type "
-             "or out of its range stops the node with one line naming it). A range is in the parameter's "
-             "descriptor too (`ros2 param describe`). Give them as `--ros-args -p name:=value`.", ""]
+             "A parameter is declared once at start, typed by its default; a value of another type or out of its "
+             "range stops the node with one line naming it. A range is in the parameter's descriptor too (`ros2 "
+             "param describe`). Give them as `--ros-args -p name:=value` or `--params-file config/params/NODE.yaml`. "
+             "Read-only, but for those marked *set* under \"run time\": `ros2 param set` changes them while the "
+             "node runs (type and range checked; a value out of range is refused with the reason).", ""]
     for exe, module in sorted(node_executables().items()):
         params = getattr(importlib.import_module(module), "PARAMETERS", None)
         if params is None:
             raise SystemExit(f"{module}: no module-level PARAMETERS")
         ranges = getattr(importlib.import_module(module), "RANGES", {})
-        lines += [f"### `{exe}` (`{module}`)", "", "| parameter | default | range | meaning |", "|---|---|---|---|"]
-        lines += [f"| `{name}` | `{cell(repr(default))}` | {cell(span(ranges.get(name)))} | {cell(text)} |"
-                  for name, (default, text) in params.items()]
+        writable = getattr(importlib.import_module(module), "WRITABLE", ())
+        lines += [f"### `{exe}` (`{module}`)", "", "| parameter | default | range | run time | meaning |",
+                  "|---|---|---|---|---|"]
+        lines += [f"| `{name}` | `{cell(repr(default))}` | {cell(span(ranges.get(name)))} | "
+                  f"{'set' if name in writable else ''} | {cell(text)} |" for name, (default, text) in params.items()]
         lines.append("")
     return "\n".join(lines + [END])
 

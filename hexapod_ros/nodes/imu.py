@@ -65,6 +65,8 @@ RANGES = {"rate_hz": (0, 2000.0, "Hz"), "diagnostics_period_s": (0, 3600.0, "s")
           "gyro_noise_density": (0, 0.1, "rad/s/sqrt(Hz)", True), "accel_bias": (0, 10.0, "m/s^2", True), "gyro_bias": (0, 1.0, "rad/s", True),
           "rate_error_ppm": (-1000.0, 1000.0, "ppm", True), "accel_bandwidth_hz": (0, 1000.0, "Hz", True),
           "gyro_bandwidth_hz": (0, 1000.0, "Hz", True)}
+#: settable at run time (``ros2 param set``); the rest is read-only
+WRITABLE = ("diagnostics_period_s",)
 
 
 class ImuNode(OwnsBackend, Node):
@@ -78,7 +80,7 @@ class ImuNode(OwnsBackend, Node):
             raise ParameterError(str(exc)) if not isinstance(exc, ParameterError) else exc
 
     def _setup(self):
-        p = declare_parameters(self, PARAMETERS, RANGES, ("diagnostics_period_s",))
+        p = declare_parameters(self, PARAMETERS, RANGES, WRITABLE)
         if p["backend"] != "fake":
             raise ParameterError(f"parameter 'backend': expected 'fake' (no real IMU driver in this project), got "
                                  f"{p['backend']!r}")

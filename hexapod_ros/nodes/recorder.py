@@ -56,12 +56,14 @@ PARAMETERS = {
 RANGES = {"queue_depth": (0, 1_000_000, "messages"), "discovery_period_s": (0, 60.0, "s"),
           "diagnostics_period_s": (0, 3600.0, "s"), "chunk_period_s": (0, 5.0, "s"),
           "chunk_bytes": (0, 1 << 30, "bytes"), "error_linger_s": (0, 60.0, "s", True)}
+#: settable at run time (``ros2 param set``); the rest is read-only
+WRITABLE = ("diagnostics_period_s",)
 
 
 class RecorderNode(Node):
     def __init__(self, **kwargs):
         super().__init__("recorder", **kwargs)
-        self.p = declare_parameters(self, PARAMETERS, RANGES, ("diagnostics_period_s",))
+        self.p = declare_parameters(self, PARAMETERS, RANGES, WRITABLE)
         extra = self.declare_parameter(
             "topics", Parameter.Type.STRING_ARRAY,
             ParameterDescriptor(type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True,

@@ -41,6 +41,8 @@ PARAMETERS = {
     "diagnostics_period_s": (1.0, "s"),
 }
 RANGES = {"rate_hz": (0, 1000.0, "Hz"), "diagnostics_period_s": (0, 3600.0, "s")}
+#: settable at run time (``ros2 param set``); the rest is read-only
+WRITABLE = ("diagnostics_period_s",)
 
 
 def _pose_msg(stamp_ns: int, T) -> PoseStamped:
@@ -55,7 +57,7 @@ def _pose_msg(stamp_ns: int, T) -> PoseStamped:
 class RobotStateNode(Node):
     def __init__(self, **kwargs):
         super().__init__("robot_state", **kwargs)
-        p = declare_parameters(self, PARAMETERS, RANGES, ("diagnostics_period_s",))
+        p = declare_parameters(self, PARAMETERS, RANGES, WRITABLE)
         try:
             hexapod = load_hexapod(p["hexapod_config"] or None)
         except ConfigError as exc:
