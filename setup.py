@@ -9,7 +9,9 @@ Two ways in, one file:
   line tools to .venv/bin. The node executables (planner, daq, runner, ...: names too generic for a PATH) are left
   out of a wheel; in the venv a node runs as `python -m hexapod_ros.nodes.<node>`.
 """
+import ast
 import os
+import re
 import sys
 from glob import glob
 
@@ -28,21 +30,16 @@ CLI_SCRIPTS = [
     "hexapod-track = hexapod_ros.cli.track:main",
     "hexapod-bag = hexapod_ros.cli.bag:main",
 ]
-#: the node executables, for `ros2 run hexapod_ros <node>` only (scripts/gen_node_docs.py reads these lines)
-NODE_SCRIPTS = [
-    "planner = hexapod_ros.nodes.planner:main",
-    "sysid = hexapod_ros.nodes.sysid:main",
-    "galil_bridge = hexapod_ros.nodes.galil_bridge:main",
-    "fake_galil = hexapod_ros.nodes.fake_galil:main",
-    "daq = hexapod_ros.nodes.daq:main",
-    "imu = hexapod_ros.nodes.imu:main",
-    "loadcell = hexapod_ros.nodes.loadcell:main",
-    "recorder = hexapod_ros.nodes.recorder:main",
-    "replay = hexapod_ros.nodes.replay:main",
-    "runner = hexapod_ros.nodes.runner:main",
-    "camera_tracker = hexapod_ros.nodes.camera_tracker:main",
-    "robot_state = hexapod_ros.nodes.robot_state:main",
-]
+
+
+def node_names():
+    """``hexapod_ros.nodes.entry.NODES``, read without importing the package."""
+    with open(os.path.join(here, package_name, "nodes", "entry.py")) as f:
+        return ast.literal_eval(re.search(r"^NODES = (\(.*?\))$", f.read(), re.S | re.M).group(1))
+
+
+#: the node executables, for `ros2 run hexapod_ros <node>` only: each imports its node module when called
+NODE_SCRIPTS = [f"{name} = hexapod_ros.nodes.entry:{name}" for name in node_names()]
 # A wheel (pip install, pip install -e ., python -m build) is built through the PEP 517 backend, setuptools.build_meta;
 # colcon (and a plain `setup.py install` / `develop`) runs setup.py itself and gets the nodes in lib/hexapod_ros.
 building_wheel = "setuptools.build_meta" in sys.modules

@@ -9,9 +9,10 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import re
 import sys
 from pathlib import Path
+
+from hexapod_ros.nodes.entry import NODES
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "nodes.md"
@@ -20,9 +21,8 @@ END = "<!-- parameters: end -->"
 
 
 def node_executables() -> dict[str, str]:
-    """{executable: module} of the console scripts in setup.py that are nodes (``hexapod_ros.nodes.*``)."""
-    text = (ROOT / "setup.py").read_text()
-    return {exe: mod for exe, mod in re.findall(r'"([\w-]+) = (hexapod_ros\.nodes\.\w+):main"', text)}
+    """{executable: module} of the node executables (``hexapod_ros.nodes.entry.NODES``, setup.py's NODE_SCRIPTS)."""
+    return {exe: f"hexapod_ros.nodes.{exe}" for exe in NODES}
 
 
 def cell(value) -> str:

@@ -38,14 +38,15 @@ from rclpy.parameter import parameter_value_to_python
 from std_msgs.msg import String
 
 from helpers import surge_design
+from hexapod_ros.nodes.entry import NODES as NODE_NAMES
 
 ROOT = Path(__file__).resolve().parents[1]
 VENV = Path(sys.prefix)
 COLCON_VIEW = ROOT / "colcon" / "hexapod_ros"
 PARAMS_DIR = ROOT / "config" / "params"
-SCRIPTS = dict(re.findall(r'"([\w-]+) = (hexapod_ros\.[\w.]+):main"', (ROOT / "setup.py").read_text()))
-NODES = {exe: mod for exe, mod in SCRIPTS.items() if mod.startswith("hexapod_ros.nodes.")}
-CLIS = {exe: mod for exe, mod in SCRIPTS.items() if exe not in NODES}
+CLIS = dict(re.findall(r'"([\w-]+) = (hexapod_ros\.cli\.\w+):main"', (ROOT / "setup.py").read_text()))
+NODES = {exe: f"hexapod_ros.nodes.{exe}" for exe in NODE_NAMES}
+SCRIPTS = {**CLIS, **NODES}
 #: beyond the fake-hardware overlay, what keeps eleven nodes starting at once on 2 cores light
 LEAN = {"camera_tracker": {"rate_hz": 2.0}}
 START_S, STOP_S = 120.0, 30.0                  # bounds (not timing asserts): a node that never answers or never exits

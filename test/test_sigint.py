@@ -14,6 +14,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -156,3 +157,27 @@ def test_sigint_once_the_node_is_up(tmp_path):
     finally:
         node.close()
     _assert_quiet_end(status, err)
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_while_the_node_module_imports_ends_quietly(signum, ros_domain):
+    """The node executables' entry (``hexapod_ros.nodes.entry``, what ``ros2 run`` starts) imports the node module
+    (rclpy, numpy, numba: about a second of CPU) inside its guard: a Ctrl-C then is status 0 and no traceback. With
+    the node module imported at the top of the console script, it printed a KeyboardInterrupt traceback."""
+    code = ("import sys; from hexapod_ros.nodes.entry import planner; print('up', flush=True); "
+            "rc = planner(['--ros-args', '-p', 'use_clearance:=false']); "
+            "print('loaded' if 'hexapod_ros.nodes.planner' in sys.modules else 'not loaded', flush=True); sys.exit(rc)")
+    p = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, env=ros_env(), stdin=subprocess.DEVNULL,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert p.stdout.readline().strip() == "up"
+        time.sleep(0.2)  # into the import (a second of CPU), not in the two lines of the script around it
+        p.send_signal(signum)
+        out, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    _assert_quiet_end(p.returncode, err)
+    if signum == signal.SIGINT:
+        assert out.strip() == "not loaded", (out, err)  # the import was cut short, and that was quiet
