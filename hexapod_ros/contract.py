@@ -94,6 +94,9 @@ PLANNER_HEARTBEAT_TOPIC = "/planner/heartbeat"
 PLANNER_HEARTBEAT_PERIOD_S = 0.2
 #: the rig's URDF (std_msgs/String, latched), as robot_state_publisher publishes it (robot_state node)
 ROBOT_DESCRIPTION_TOPIC = "/robot_description"
+#: the runner's and the sysid node's actions (hexapod_msgs/action/RunCampaign, Identify), private names
+RUN_CAMPAIGN_ACTION = "~/run_campaign"
+IDENTIFY_ACTION = "~/identify_bag"
 #: the fake rig only (hardware/fake_timeline.py): true actuator lengths per servo sample, the trigger output's edges
 TRUTH_TOPIC = "/fake/actuator_truth"
 TRIGGER_LINE_TOPIC = "/fake/trigger_line"

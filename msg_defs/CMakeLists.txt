@@ -4,6 +4,7 @@ project(hexapod_msgs)
 find_package(ament_cmake REQUIRED)
 find_package(rosidl_default_generators REQUIRED)
 find_package(std_msgs REQUIRED)
+find_package(action_msgs REQUIRED)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/SampleBlock.msg"
@@ -12,7 +13,9 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/TriggerEdge.msg"
   "srv/PlanMotion.srv"
   "srv/Identify.srv"
-  DEPENDENCIES std_msgs
+  "action/RunCampaign.action"
+  "action/Identify.action"
+  DEPENDENCIES std_msgs action_msgs
 )
 
 ament_export_dependencies(rosidl_default_runtime)

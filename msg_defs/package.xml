@@ -3,7 +3,7 @@
 <package format="3">
   <name>hexapod_msgs</name>
   <version>0.1.0</version>
-  <description>Messages and services of the hexapod_ros project (data contract v1: SampleBlock, ExperimentEvent; plus ActuatorTrajectory and PlanMotion).</description>
+  <description>Messages and services of the hexapod_ros project (data contract v1: SampleBlock, ExperimentEvent; plus ActuatorTrajectory, TriggerEdge, PlanMotion, Identify; actions RunCampaign and Identify).</description>
   <maintainer email="hexapod@example.com">hexapod_ros maintainers</maintainer>
   <license>Apache-2.0</license>
 
@@ -11,6 +11,7 @@
   <buildtool_depend>rosidl_default_generators</buildtool_depend>
 
   <depend>std_msgs</depend>
+  <depend>action_msgs</depend>
 
   <exec_depend>rosidl_default_runtime</exec_depend>
 

@@ -67,6 +67,11 @@ class AbortWatcher:
             self._interrupt = self._interrupt or (who, message)
         self.trip(who, message)
 
+    def clear_interrupt(self) -> None:
+        """Forget a requested abort (a cancelled campaign), so that the next campaign may start."""
+        with self.cond:
+            self._interrupt = None
+
     @property
     def interrupted(self):
         """(who, message) of a requested abort, or None."""

@@ -5,6 +5,8 @@ and identifies it (:func:`hexapod_ros.app.identification.identify`); :func:`run_
 the plots; :class:`SysidJob` is what the sysid node (:mod:`hexapod_ros.nodes.sysid`) does with its parameters and
 requests: a bag named by path, or ``live`` (what the node buffered from the graph, :class:`LiveBuffer`, written as a
 bag first), into an output directory, with its result, the message for ``/diagnostics`` and the last outcome.
+A ``stage(name, fraction)`` callback hears the job's stages (reading, identifying, writing, plots); raising
+:class:`JobCancelled` from it stops the job there (the sysid node's action cancel).
 """
 from __future__ import annotations
 
@@ -30,10 +32,34 @@ from hexapod_ros.io.setup import load_setup
 from hexapod_ros.io.sysid_plots import write_identification_plots
 
 __all__ = ["MAX_DELAY_S", "check_delay", "predicted_matrices", "identify_bag", "run_identify", "LiveBuffer", "JobResult", "SysidJob",
-           "check_job_parameters"]
+           "check_job_parameters", "JobCancelled", "STAGES"]
 
 #: Largest delay accepted (s): the paper's is 41.1 ms; a second is far beyond any servo or trigger lag of the rig.
 MAX_DELAY_S = 1.0
+#: the job's stages and the fraction of the work done when each begins (``identifying`` runs to 0.8 by experiment)
+STAGES = {"reading": 0.0, "identifying": 0.1, "writing": 0.8, "plots": 0.85}
+
+
+class JobCancelled(Exception):
+    """Raised by a ``stage`` callback: the job stops before the stage it was told of."""
+
+
+def _stage(stage, name: str, fraction: float | None = None) -> None:
+    if stage is not None:
+        stage(name, STAGES[name] if fraction is None else fraction)
+
+
+def _with_stage(progress, stage):
+    """The identification's ``progress(done, total)`` per experiment, also told to ``stage`` as identifying."""
+    if stage is None:
+        return progress
+
+    def both(done, total):
+        if progress is not None:
+            progress(done, total)
+        lo, hi = STAGES["identifying"], STAGES["writing"]
+        _stage(stage, "identifying", lo + (hi - lo) * done / max(1, total))
+    return both
 
 
 def check_delay(value, where: str) -> float:
@@ -62,27 +88,30 @@ def predicted_matrices(setup, solid_mass, quiet: bool):
     return f, solid_mass[None] + hd.added_mass, hd.damping, hd.source
 
 
-def identify_bag(path, *, setup=None, progress=None, model_effects=None, **options):
+def identify_bag(path, *, setup=None, progress=None, model_effects=None, stage=None, **options):
     """Read a contract bag and identify it: returns ``(Identification, setup)``.
 
     ``setup`` (a parsed :class:`hexapod_ros.io.setup.Setup`) overrides the bag's ``/hexapod/setup``.
     ``model_effects`` (a model file's ``effects``, :func:`hexapod_ros.app.diagnosis.load_model_file`) corrects the
     data first (:func:`hexapod_ros.core.effects.corrections.corrected_inputs`); its delay replaces ``delay`` on the
-    commanded input (``identify(motion_delay_s=...)``)."""
+    commanded input (``identify(motion_delay_s=...)``). ``stage``: the module docstring's."""
+    _stage(stage, "reading")
     experiments, setup, warnings = read_experiments(path, setup)
+    _stage(stage, "identifying")
     if model_effects:
         experiments, setup, extra = corrected_inputs(experiments, setup, model_effects)
         options.update(extra)
         warnings.append(f"corrected by the model's effects {sorted(model_effects)} before estimating")
-    ident = identify(experiments, setup, progress=progress, **options)
+    ident = identify(experiments, setup, progress=_with_stage(progress, stage), **options)
     ident.warnings[:0] = warnings
     return ident, setup
 
 
 def run_identify(bag, out, *, setup_file=None, delay="auto", degree=2, plots=True, prediction=True,
-                 quiet=True, progress=None, model_file=None, input=None):  # noqa: A002 - the option's name
+                 quiet=True, progress=None, model_file=None, input=None,  # noqa: A002 - the option's name
+                 stage=None):
     """Identify ``bag`` and write ``out``/identification.json, .npz and the plots; returns ``(ident, doc, pred)``.
-    Shared by the command line and the sysid node."""
+    Shared by the command line and the sysid node. ``stage``: the module docstring's."""
     if delay not in ("auto", "none"):
         delay = check_delay(delay, "delay")
     check_out_dir(out)
@@ -90,10 +119,11 @@ def run_identify(bag, out, *, setup_file=None, delay="auto", degree=2, plots=Tru
     setup = load_setup(setup_file) if setup_file else None
     effects = load_model_file(model_file) if model_file else None
     ident, setup = identify_bag(bag, setup=setup, delay=delay, degree=degree, progress=progress,
-                                model_effects=effects, input=input)
+                                model_effects=effects, input=input, stage=stage)
     if setup.fluid is not None and delay == "auto" and not (effects and "time_delay" in effects):
         ident.warnings.append("wet body with delay auto: the phase of the radiation damping cannot be told from a "
                               "delay; for the damping pass the dry run's delay (--delay-from its identification.json)")
+    _stage(stage, "writing")
     pred = predicted_matrices(setup, ident.solid_mass, quiet) if prediction else None
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -115,6 +145,7 @@ def run_identify(bag, out, *, setup_file=None, delay="auto", degree=2, plots=Tru
         arrays.update(prediction_frequencies_hz=pred[0], prediction_total_mass=pred[1], prediction_damping=pred[2])
     np.savez_compressed(out / "identification.npz", **arrays)
     if plots:
+        _stage(stage, "plots")
         used = "/".join(sorted({v["input"] for v in ident.inputs.values()})) or "commanded"
         aligned = "/".join(sorted({a.split(":")[0] for a in ident.alignment.values()})) or "stamps"
         write_identification_plots(out, ident, None if pred is None else pred[:3],
@@ -212,6 +243,7 @@ class JobResult:
     out: str
     bag: str
     warnings: list = field(default_factory=list)
+    cancelled: bool = False
 
 
 class SysidJob:
@@ -225,8 +257,9 @@ class SysidJob:
         self._busy = False
         self._last = {"bag": "", "message": "no identification yet", "ok": True}
 
-    def run(self, bag: str, out_dir: str, delay: str) -> JobResult:
-        """Identify ``bag`` into ``out_dir`` (default ``<bag>_identification``, ``sysid_live`` for ``live``)."""
+    def run(self, bag: str, out_dir: str, delay: str, stage=None) -> JobResult:
+        """Identify ``bag`` into ``out_dir`` (default ``<bag>_identification``, ``sysid_live`` for ``live``);
+        ``stage(name, fraction)`` hears each stage and may stop the job (:class:`JobCancelled`)."""
         if not bag:
             return self._done(JobResult(False, "no bag given (request.bag or the 'bag' parameter)", "", "", bag))
         if bag == "live":
@@ -246,9 +279,14 @@ class SysidJob:
                                             bag))
         with self._lock:
             self._busy = True
+        seen = []  # the stages begun (to say where a cancel stopped it)
+        told = None if stage is None else lambda name, f: (seen.append(name), stage(name, f))
         try:
             ident, doc, _ = run_identify(bag, out, setup_file=self.setup_file or None, delay=delay,
-                                         plots=self.plots, input=self.input or None)
+                                         plots=self.plots, input=self.input or None, stage=told)
+        except JobCancelled:
+            return self._done(JobResult(False, f"cancelled at {seen[-1] if seen else 'the start'}", "", out, bag,
+                                        cancelled=True))
         except (ConfigError, IdentificationError, BagError, ValueError, OSError) as exc:
             return self._done(JobResult(False, str(exc), "", out, bag))
         text = json.dumps(doc, allow_nan=False)
@@ -260,7 +298,7 @@ class SysidJob:
     def _done(self, result: JobResult) -> JobResult:
         with self._lock:
             self._busy = False
-            self._last = {"bag": result.bag, "message": result.message, "ok": result.ok}
+            self._last = {"bag": result.bag, "message": result.message, "ok": result.ok or result.cancelled}
         return result
 
     def status(self) -> tuple[str, str, dict]:

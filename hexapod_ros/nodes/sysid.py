@@ -2,7 +2,9 @@
 
     ros2 run hexapod_ros sysid --ros-args -p bag:=/data/siso_dry -p out_dir:=/data/siso_dry_id
 
-Service ``~/identify`` (hexapod_msgs/Identify) runs it on any bag. With ``live: true`` the node also buffers what the
+Service ``~/identify`` (hexapod_msgs/Identify) runs it on any bag; so does the action ``~/identify_bag``
+(hexapod_msgs/action/Identify, :mod:`hexapod_ros.nodes.actions`) with feedback per stage and a cancel that stops it
+at its next stage (one identification at a time: the others wait). With ``live: true`` the node also buffers what the
 graph carries on the contract's four topics (the wire bytes, as the recorder does), so that it can be fed by the
 live graph or by ``hexapod-replay``; a request with ``bag: live`` (or ``live_idle_s`` after the last END with no new
 experiment) writes the buffer to ``<out_dir>/live_NN`` and identifies that. Each result is published on
@@ -13,6 +15,7 @@ is :class:`hexapod_ros.app.sysid_job.SysidJob`.
 from __future__ import annotations
 
 import sys
+import threading
 
 from hexapod_msgs.msg import ExperimentEvent, SampleBlock
 from hexapod_msgs.srv import Identify
@@ -24,6 +27,7 @@ from hexapod_ros.app.sysid_job import JobResult, LiveBuffer, SysidJob, check_job
 from hexapod_ros.contract import (DIAGNOSTICS_TOPIC, EVENT_TOPIC, EVENT_TYPE, SAMPLE_BLOCK_TYPE, SETPOINT_TOPIC,
                                   SETUP_TOPIC, STRING_TYPE, WRENCH_TOPIC, relative)
 from hexapod_ros.io.config import ConfigError
+from hexapod_ros.nodes.actions import IdentifyAction
 from hexapod_ros.nodes.common import (Diagnostics, ParameterError, declare_parameters, latched_qos, qos, run_node,
                                       stream_qos)
 
@@ -60,11 +64,13 @@ class SysidNode(Node):
             raise ParameterError(str(exc)) from None
         self._live = LiveBuffer() if self.p["live"] else None
         self.job = SysidJob(self.p["setup_file"], self.p["plots"], self.p["input"], self._live)
+        self._work = threading.Lock()  # the service, the action and the timers identify one bag at a time
         self._result_pub = self.create_publisher(String, "~/result", latched_qos())
         self._diagnostics = Diagnostics(self, "sysid", "hexapod")
         work, timers = MutuallyExclusiveCallbackGroup(), MutuallyExclusiveCallbackGroup()
         self.create_service(Identify, "~/identify", self._on_identify, callback_group=work)
         self.create_timer(self.p["diagnostics_period_s"], self._publish_diagnostics, callback_group=timers)
+        self.action = IdentifyAction(self)
         if self._live is not None:
             self._subscribe_live(timers)
         if self.p["bag"]:
@@ -74,8 +80,8 @@ class SysidNode(Node):
     def _subscribe_live(self, group):
         for topic, cls, msgtype in LIVE_TOPICS:
             profile = stream_qos(LIVE_DEPTH) if topic == EVENT_TOPIC else qos(topic)
-            self.create_subscription(cls, relative(topic), lambda raw, t=topic, m=msgtype: self._live.add(t, m, raw),
-                                     profile, raw=True)
+            self.create_subscription(cls, relative(topic), lambda raw, t=topic, m=msgtype: self._live.add(t, m, raw), profile,
+                                     raw=True)
         self.create_subscription(ExperimentEvent, relative(EVENT_TOPIC), lambda msg: self._live.event(msg.kind),
                                  stream_qos(LIVE_DEPTH))
         if self.p["live_idle_s"] > 0:
@@ -95,9 +101,10 @@ class SysidNode(Node):
         response.success, response.message, response.result_json, response.out_dir = r.ok, r.message, r.text, r.out
         return response
 
-    def run(self, bag: str, out_dir: str, delay: str) -> JobResult:
-        """Identify ``bag`` into ``out_dir``, publish and log the outcome."""
-        r = self.job.run(bag, out_dir, delay)
+    def run(self, bag: str, out_dir: str, delay: str, stage=None) -> JobResult:
+        """Identify ``bag`` into ``out_dir``, publish and log the outcome (``stage``: :meth:`SysidJob.run`'s)."""
+        with self._work:
+            r = self.job.run(bag, out_dir, delay, stage=stage)
         for w in r.warnings:
             self.get_logger().warning(w)
         if r.ok:
@@ -112,7 +119,7 @@ class SysidNode(Node):
 
 
 def main(args=None) -> int:
-    return run_node(SysidNode, args)
+    return run_node(SysidNode, args, threads=3)  # one of them may run an action's identification
 
 
 if __name__ == "__main__":  # pragma: no cover
