@@ -50,6 +50,7 @@
   <test_depend>python3-hypothesis</test_depend>
   <test_depend>mcap-ros2-support</test_depend>
   <test_depend>python3-catkin-pkg</test_depend>
+  <test_depend>lifecycle_msgs</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

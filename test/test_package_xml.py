@@ -45,6 +45,7 @@ DEPS = {
     "sensor_msgs": ("sensor_msgs", "ros-sensor-msgs"),
     "diagnostic_msgs": ("diagnostic_msgs", "ros-diagnostic-msgs"),
     "hexapod_msgs": ("hexapod_msgs", None),                      # msg_defs/ of this repository
+    "lifecycle_msgs": ("lifecycle_msgs", "ros-lifecycle-msgs"),  # the tests drive the lifecycle nodes' services
     # Python libraries with a rosdep key
     "numpy": ("python3-numpy", "numpy"),
     "scipy": ("python3-scipy", "scipy"),

@@ -2,6 +2,8 @@
 # copy it for a rig). ros2 run hexapod_ros camera_tracker --ros-args --params-file <this file>
 camera_tracker:
   ros__parameters:
+    # configure and activate at start; false: wait unconfigured for `ros2 lifecycle set`
+    autostart: true
     # opencv | folder | pylon | synthetic
     backend: "synthetic"
     # opencv: device index or video; folder: a folder of images; pylon: camera serial

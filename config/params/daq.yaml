@@ -2,6 +2,8 @@
 # copy it for a rig). ros2 run hexapod_ros daq --ros-args --params-file <this file>
 daq:
   ros__parameters:
+    # configure and activate at start; false: wait unconfigured for `ros2 lifecycle set`
+    autostart: true
     # 'fake' (a simulated transducer, FakeDaqBackend) or 'nidaqmx' (NI hardware)
     backend: "fake"
     # S/s per channel: 50000/n, n = 1..31 (NI 9239)

@@ -2,6 +2,8 @@
 # copy it for a rig). ros2 run hexapod_ros galil_bridge --ros-args --params-file <this file>
 galil_bridge:
   ros__parameters:
+    # configure and activate at start; false: wait unconfigured for `ros2 lifecycle set`
+    autostart: true
     # controller address
     host: "127.0.0.1"
     # controller TCP port

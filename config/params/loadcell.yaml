@@ -2,6 +2,8 @@
 # copy it for a rig). ros2 run hexapod_ros loadcell --ros-args --params-file <this file>
 loadcell:
   ros__parameters:
+    # configure and activate at start; false: wait unconfigured for `ros2 lifecycle set`
+    autostart: true
     # loadcell YAML ('' = config/loadcell.yaml): calibration file, tool transform, sign, saturation margin, viewer decimation, tare options
     config_file: ""
     # period of /diagnostics, s (more than 0, at most 3600)

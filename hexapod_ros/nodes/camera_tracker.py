@@ -11,35 +11,35 @@ calibration (``handeye_file``) the platform pose in ``base`` goes out on ``~/pos
 frame), its difference from the commanded platform pose (``/hexapod/setpoint`` and the set-up) on ``~/pose_error``
 (``dx dy dz droll dpitch dyaw``). Without one, the board pose in the camera goes out on ``~/board_pose`` and the
 std_srvs/Trigger services ``~/take_sample``, ``~/compute``, ``~/save`` (to ``handeye_file``) calibrate.
+
+A lifecycle node (``autostart``: configured and activated at start; :mod:`hexapod_ros.app.camera_driver`): configure
+opens the camera, only an active node grabs frames, cleanup closes the camera.
 """
 from __future__ import annotations
 
-import math
 import sys
-import threading
-import time
 from functools import partial
-from pathlib import Path
 
 from geometry_msgs.msg import PoseStamped
 from hexapod_msgs.msg import SampleBlock
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.node import Node
+from rclpy.lifecycle import Node, TransitionCallbackReturn
 from std_srvs.srv import Trigger
 
-from hexapod_ros.app.camera_session import ERROR_CHANNELS, CameraSession
+from hexapod_ros.app.camera_driver import CameraDriver
+from hexapod_ros.app.camera_session import ERROR_CHANNELS
+from hexapod_ros.app.driver_lifecycle import DriverLifecycle, safe_period
 from hexapod_ros.contract import SETPOINT_CHANNELS, SETPOINT_FRAME, SETPOINT_TOPIC, SETPOINT_UNITS, relative
-from hexapod_ros.core.tracking import BoardSpec, Camera, matrix_to_pose, quaternion_xyzw
-from hexapod_ros.hardware.camera import BACKENDS, CameraError, open_camera
-from hexapod_ros.io.camera_files import default_rig_geometry, load_camera_file, load_handeye_file
-from hexapod_ros.io.config import ConfigError
-from hexapod_ros.io.setup import load_setup
+from hexapod_ros.core.tracking import matrix_to_pose, quaternion_xyzw
 from hexapod_ros.nodes.common import (Diagnostics, ParameterError, SampleBlockError, declare_parameters,
                                       make_sample_block, parse_sample_block, qos, run_node, stamp_at, stream_qos)
 
 __all__ = ["CameraTrackerNode", "main"]
 
+OK, FAILURE = TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILURE
+
 PARAMETERS = {
+    "autostart": (True, "configure and activate at start; false: wait unconfigured for `ros2 lifecycle set`"),
     "backend": ("synthetic", "opencv | folder | pylon | synthetic"),
     "source": ("", "opencv: device index or video; folder: a folder of images; pylon: camera serial"),
     "rate_hz": (30.0, "frames per second asked of the camera"),
@@ -58,62 +58,24 @@ PARAMETERS = {
 }
 
 
-def _answer(call, request, response):
-    """A Trigger service's answer: ``call()`` gives (success, message)."""
-    response.success, response.message = call()
+def _answer(node, name, request, response):
+    """A Trigger service's answer: the session's ``name`` gives (success, message); refused unless configured."""
+    if node.driver.session is None:
+        response.success, response.message = False, node.life.refusal(f"~/{name}")
+    elif name == "save":
+        response.success, response.message = node.driver.session.save(node.p["handeye_file"])
+    else:
+        response.success, response.message = getattr(node.driver.session, name)()
     return response
-
-
-def _handeye(path):
-    try:
-        return load_handeye_file(path) if path else default_rig_geometry()
-    except ConfigError as exc:
-        raise ParameterError(f"parameter 'handeye_file' {exc}") from None
 
 
 class CameraTrackerNode(Node):
     def __init__(self, **kwargs):
         super().__init__("camera_tracker", **kwargs)
         p = self.p = declare_parameters(self, PARAMETERS)
-        try:
-            spec = BoardSpec(p["squares_x"], p["squares_y"], p["square_m"], p["marker_m"], p["dictionary"])
-        except ValueError as exc:
-            raise ParameterError(f"board parameters: {exc}") from None
-        if p["rate_hz"] <= 0 or not math.isfinite(p["rate_hz"]):
-            raise ParameterError(f"parameter 'rate_hz': expected > 0, got {p['rate_hz']}")
-        try:
-            camera = load_camera_file(p["camera_file"]) if p["camera_file"] else None
-        except ConfigError as exc:
-            raise ParameterError(f"parameter 'camera_file' {exc}") from None
-        setup = None
-        if p["setup_file"]:
-            try:
-                setup = load_setup(p["setup_file"])
-            except (OSError, ValueError) as exc:
-                raise ParameterError(f"parameter 'setup_file': {exc}") from None
-        handeye = _handeye(p["handeye_file"]) if p["handeye_file"] and Path(p["handeye_file"]).exists() else None
-        if p["backend"] not in BACKENDS:
-            raise ParameterError(f"parameter 'backend': expected opencv, folder, pylon or synthetic, got "
-                                 f"{p['backend']!r}")
-        if camera is None and p["backend"] != "synthetic":
-            raise ParameterError("parameter 'camera_file': the camera's intrinsics are needed (hexapod-track "
-                                 "calibrate-camera writes them)")
-        if p["backend"] == "synthetic":
-            if setup is None:
-                raise ParameterError("parameter 'setup_file': the synthetic camera follows the commanded pose")
-            camera = camera or Camera.basler_5mp_6mm((-0.12, 0.05, 0.0005, -0.0003, 0.0))
-        self.session = CameraSession(spec, camera, handeye=handeye, setup=setup, min_corners=p["min_corners"],
-                                     max_reprojection_px=p["max_reprojection_px"])
-        self._stats = self.session.stats
-        truth = _handeye(p["synthetic_handeye_file"]) if p["backend"] == "synthetic" else None
-        try:
-            self.backend = open_camera(p["backend"], p["source"], spec=spec, camera=camera,
-                                       T_cam_in_base=truth and truth.T_cam_in_base,
-                                       T_board_in_platform=truth and truth.T_board_in_platform,
-                                       pose_source=self._synthetic_pose, noise=p["synthetic_noise"],
-                                       rate_hz=p["rate_hz"])
-        except CameraError as exc:
-            raise ParameterError(f"parameter 'backend' {p['backend']}: {exc}") from None
+        self.driver, log = CameraDriver(p, self._synthetic_pose, self._publish, self.context.ok), self.get_logger()
+        self.life = DriverLifecycle("camera_tracker", {**self.driver.hooks(), "configure": self._configure},
+                                    error=log.error, warn=log.warning)
         self._pose_pub = self.create_publisher(PoseStamped, "~/pose", 10)
         self._pp_pub = self.create_publisher(SampleBlock, "~/platform_pose", stream_qos(100))
         self._err_pub = self.create_publisher(SampleBlock, "~/pose_error", stream_qos(100))
@@ -121,27 +83,37 @@ class CameraTrackerNode(Node):
         self._diagnostics = Diagnostics(self, "camera_tracker", p["backend"])
         self.create_subscription(SampleBlock, relative(SETPOINT_TOPIC), self._on_setpoint, qos(SETPOINT_TOPIC))
         other = MutuallyExclusiveCallbackGroup()
-        self.create_timer(p["diagnostics_period_s"], self._publish_diagnostics, callback_group=other)
-        for name, call in (("~/take_sample", self.session.take_sample), ("~/compute", self.session.compute),
-                           ("~/save", lambda: self.session.save(self.p["handeye_file"]))):
-            self.create_service(Trigger, name, partial(_answer, call), callback_group=other)
-        # frames on a thread of their own, paced at rate_hz: a frame takes tens of milliseconds (more for the
-        # synthetic camera's rendering), which would hold an executor thread and its timers
-        self._stopping = threading.Event()
-        self._capture = threading.Thread(target=self._capture_loop, daemon=True, name="camera-capture")
-        self._capture.start()
-        self.get_logger().info(f"ready: {p['backend']} camera {camera.size[0]} x {camera.size[1]}, board "
-                               f"{spec.squares_x} x {spec.squares_y} {spec.dictionary}, hand-eye "
-                               f"{'loaded' if handeye else 'none (calibration mode)'}")
+        self.create_timer(safe_period(p["diagnostics_period_s"]), self._publish_diagnostics, callback_group=other)
+        for name in ("take_sample", "compute", "save"):
+            self.create_service(Trigger, f"~/{name}", partial(_answer, self, name), callback_group=other)
+        if p["autostart"] and not (self.trigger_configure() == OK and self.trigger_activate() == OK):
+            error = self.life.error
+            self.destroy_node()
+            raise ParameterError(error)
+
+    session = property(lambda self: self.driver.session)
+    backend = property(lambda self: self.driver.backend)
+    _stats = property(lambda self: self.driver.session.stats)
+
+    def _configure(self):
+        self.driver.configure()
+        self.get_logger().info(self.driver.ready_text())
+
+    def on_configure(self, state): return OK if self.life.configure() else FAILURE  # noqa: E704
+    def on_activate(self, state): return OK if self.life.activate() else FAILURE  # noqa: E704
+    def on_deactivate(self, state): return OK if self.life.deactivate() else FAILURE  # noqa: E704
+    def on_cleanup(self, state): return OK if self.life.cleanup() else FAILURE  # noqa: E704
+    def on_shutdown(self, state): return OK if self.life.shutdown() else FAILURE  # noqa: E704
 
     def _on_setpoint(self, msg: SampleBlock):
+        if (session := self.session) is None:
+            return
         try:
             x = parse_sample_block(msg, SETPOINT_CHANNELS, SETPOINT_UNITS)
         except SampleBlockError as exc:
             self.get_logger().warn(f"setpoint block ignored: {exc}")
             return
-        self.session.commanded.add(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec,
-                                   msg.sample_rate, x)
+        session.commanded.add(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec, msg.sample_rate, x)
 
     def _synthetic_pose(self, t_ns: int):
         """The platform the synthetic camera sees at its exposure ``t_ns``: the command of ``synthetic_delay_s``
@@ -150,31 +122,8 @@ class CameraTrackerNode(Node):
         self.session.commanded.wait_for(t_cmd, timeout_s=1.0)
         return self.session.commanded_platform(t_cmd)
 
-    def _capture_loop(self):
-        period = 1.0 / self.p["rate_hz"]
-        nxt = time.monotonic()
-        while not self._stopping.is_set() and self.context.ok():
-            try:
-                self._frame()
-            except Exception as exc:  # noqa: BLE001 - reported; the loop goes on (a shutdown ends it)
-                if self._stopping.is_set() or not self.context.ok():
-                    return
-                self.session.reject(f"frame failed: {type(exc).__name__}: {exc}")
-            if not getattr(self.backend, "paced", False):  # a camera that does not keep its frame rate itself
-                nxt = max(nxt + period, time.monotonic())
-                self._stopping.wait(max(0.0, nxt - time.monotonic()))
-
-    def _frame(self):
-        try:
-            stamp_ns, img = self.backend.grab()
-        except Exception as exc:  # noqa: BLE001 - a camera fault is reported, not raised into the executor
-            self.session.reject(f"camera: {exc}")
-            return
-        # the backend's stamp: when the frame was exposed (the synthetic camera: by its frame clock), on the system
-        # clock that the node's clock also reads
-        f = self.session.process(stamp_ns, img)
-        if f is None:
-            return
+    def _publish(self, stamp_ns: int, f):
+        """A processed frame (from the capture thread of the driver)."""
         stamp, rate = stamp_at(stamp_ns), self.p["rate_hz"]
         self._board_pub.publish(make_sample_block(stamp, "camera", rate, SETPOINT_CHANNELS, SETPOINT_UNITS,
                                                   f.board_index, matrix_to_pose(f.T_board)[None]))
@@ -193,15 +142,15 @@ class CameraTrackerNode(Node):
                                                     f.error_index, f.error[None]))
 
     def _publish_diagnostics(self):
-        level, message, values = self.session.diagnostics()
-        self._diagnostics.publish(level, message, dict(values, frames_skipped=getattr(self.backend, "skipped", 0)))
+        session = self.session
+        report = session.diagnostics() if session is not None and self.life.configured else None
+        if report is not None:
+            report = (*report[:2], dict(report[2], frames_skipped=getattr(self.backend, "skipped", 0)))
+        self._diagnostics.publish(*self.life.diagnostics(report))
 
     def destroy_node(self):
-        if hasattr(self, "_stopping"):
-            self._stopping.set()
-            self._capture.join(timeout=5.0)
-        if hasattr(self, "backend"):
-            self.backend.close()
+        if hasattr(self, "life"):
+            self.life.shutdown()
         return super().destroy_node()
 
 

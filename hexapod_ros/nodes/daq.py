@@ -3,6 +3,8 @@
 Run it with ``daq`` (console script) or ``python -m hexapod_ros.nodes.daq``; parameters: :data:`PARAMETERS`. The
 backend: :mod:`hexapod_ros.hardware.daq` (the fake, or NI-DAQmx, which fails at start naming why without nidaqmx or
 NI's driver). A node can be built with its backend given (``DaqNode(backend=FakeDaqBackend(...))``), as the tests do.
+A lifecycle node (``autostart``: configured and activated at start; :mod:`hexapod_ros.app.daq_driver`): configure
+opens the backend, activate starts a stream, deactivate stops it, cleanup and shutdown (destroy) close the backend.
 
 Interfaces:
     publisher ``/loadcell/raw`` (hexapod_msgs/SampleBlock; reliable, depth 1000): channels g0 .. g5, units V,
@@ -11,7 +13,7 @@ Interfaces:
     publisher ``/diagnostics``: status ``daq`` (hardware_id ``loadcell_daq``), levels as
         :class:`~hexapod_ros.app.daq_monitor.DaqMonitor` says. Keys: backend, state, sample_rate, block_size,
         blocks_published, samples_published, gaps, lost_samples, last_first_index, start_trigger, last_error,
-        edges_located, edges_unmatched, experiments_without_edge, last_edge_index, and (fake only)
+        edges_located, edges_unmatched, experiments_without_edge, last_edge_index, lifecycle, and (fake only)
         timeline_start_ns, the stream's start on CLOCK_MONOTONIC (sample j at timeline_start_ns + j / sample_rate).
     publisher ``/hexapod/trigger_edge`` (hexapod_msgs/TriggerEdge; reliable, depth 100, transient local): per
         experiment, the trigger edge located by the edge counter (NI 9402 on the AI sample clock; the fake's
@@ -22,29 +24,30 @@ Interfaces:
 """
 from __future__ import annotations
 
-import math
 import sys
 import threading
 import time
 
 from hexapod_msgs.msg import ExperimentEvent, SampleBlock, TriggerEdge
-from rclpy.node import Node
+from rclpy.lifecycle import Node, TransitionCallbackReturn
 from std_msgs.msg import Header
 
-from hexapod_ros.app.daq_monitor import DaqMonitor
+from hexapod_ros.app.daq_driver import DaqDriver
+from hexapod_ros.app.driver_lifecycle import DriverLifecycle, safe_period
 from hexapod_ros.contract import (DIAGNOSTICS_TOPIC, EVENT_TOPIC, GAUGE_CHANNELS, GAUGE_UNITS, RAW_TOPIC,
                                   TRIGGER_EDGE_TOPIC, TRIGGER_LINE_TOPIC, TRUTH_TOPIC, WRENCH_FRAME, relative)
 from hexapod_ros.hardware.backend import OwnsBackend
 from hexapod_ros.hardware.daq import (DEFAULT_NI_CHANNELS, DEFAULT_NI_COUNTER, DEFAULT_NI_COUNTER_TERMINAL, DaqBackend,
-                                      DaqConfigError, DaqError, FakeDaqBackend, check_sample_rate)
-from hexapod_ros.hardware.daq_from_parameters import backend_from_parameters
-from hexapod_ros.io.config import ConfigError, check_ranges
+                                      FakeDaqBackend)
 from hexapod_ros.nodes.common import (Diagnostics, ParameterError, declare_parameters, make_sample_block, qos,
                                       run_node, stamp_at, stream_qos)
 
 __all__ = ["DaqNode", "main", "PARAMETERS", "RAW_TOPIC"]
 
+OK, FAILURE = TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILURE
+
 PARAMETERS = {
+    "autostart": (True, "configure and activate at start; false: wait unconfigured for `ros2 lifecycle set`"),
     "backend": ("fake", "'fake' (a simulated transducer, FakeDaqBackend) or 'nidaqmx' (NI hardware)"),
     "sample_rate": (2000.0, "S/s per channel: 50000/n, n = 1..31 (NI 9239)"),
     "block_size": (100, "samples per block (per DAQ callback and per message), at most one second of them"),
@@ -75,65 +78,51 @@ def _ns(stamp) -> int:
 class DaqNode(OwnsBackend, Node):
     def __init__(self, backend: DaqBackend | None = None, **kwargs):
         super().__init__("daq", **kwargs)
-        try:
-            self._setup(backend)
-        except (ParameterError, ValueError, DaqError, OSError) as exc:
-            self.get_logger().error(str(exc))
-            self.destroy_node()
-            raise ParameterError(str(exc)) if not isinstance(exc, ParameterError) else exc
-
-    def _setup(self, backend):
-        p = declare_parameters(self, PARAMETERS)
-        try:
-            self.sample_rate = check_sample_rate(p["sample_rate"])
-        except DaqConfigError as exc:
-            raise ParameterError(f"parameter 'sample_rate': {exc}") from None
-        if p["block_size"] < 1:
-            raise ParameterError(f"parameter 'block_size': expected a whole number >= 1, got {p['block_size']}")
-        try:   # a block is at most a second of samples; periods and the fake's bandwidth finite and sensible
-            check_ranges("parameter", p, {"block_size": (0, self.sample_rate, "samples (one second)"),
-                                          "diagnostics_period_s": (0, 3600.0, "s"),
-                                          "fake_smooth_hz": (0, self.sample_rate / 2, "Hz (Nyquist)", True),
-                                          "fake_noise_v": (0, 10.0, "V rms (the NI 9239's range)", True)})
-        except ConfigError as exc:
-            raise ParameterError(str(exc)) from None
-        for key in ("fake_wrench", "fake_gauge_gain", "fake_gauge_offset_v"):
-            if len(p[key]) != 6 or not all(math.isfinite(v) for v in p[key]):
-                what = "6 numbers" if len(p[key]) != 6 else "6 finite numbers"
-                raise ParameterError(f"parameter '{key}': expected {what}, got {list(p[key])}")
-        if len(p["physical_channels"]) != 6:
-            raise ParameterError(f"parameter 'physical_channels': expected 6 names, got {list(p['physical_channels'])}")
-        self.block_size = int(p["block_size"])
-        self.trigger_source = p["start_trigger"] or None
-        self.backend_name = p["backend"] if backend is None else type(backend).__name__
-        self._twin = None
-        if backend is None:
-            backend, self._twin = backend_from_parameters(p, lambda: getattr(self.backend, "timeline_start_ns", None))
-        self.backend = backend
-        channels = list(p["physical_channels"]) if self.backend_name == "nidaqmx" else list(GAUGE_CHANNELS)
-        try:
-            backend.configure(channels, self.sample_rate, self.block_size, self.trigger_source)
-        except DaqConfigError as exc:
-            raise ParameterError(f"DAQ configuration: {exc}") from None
-
-        self._lock = threading.Lock()
-        self.monitor = DaqMonitor(self.backend_name, self.sample_rate, self.block_size, self.trigger_source)
+        p = self.p = declare_parameters(self, PARAMETERS)
+        self._lock, self._wires, log = threading.Lock(), [], self.get_logger()
+        self.driver = d = DaqDriver(p, backend, (self._on_block, self._on_error, self._on_edge))
+        self.life = DriverLifecycle("daq", {**d.hooks(), "configure": self._configure, "cleanup": self._cleanup,
+                                            "activate": lambda: log.info(d.activate())},
+                                    error=log.error, warn=log.warning)
         self._pub = self.create_publisher(SampleBlock, relative(RAW_TOPIC), qos(RAW_TOPIC))
         self._diagnostics = Diagnostics(self, "daq", "loadcell_daq")
         self._edge_pub = self.create_publisher(TriggerEdge, relative(TRIGGER_EDGE_TOPIC), qos(TRIGGER_EDGE_TOPIC))
         self._event_sub = self.create_subscription(ExperimentEvent, relative(EVENT_TOPIC), self._on_event, stream_qos(1000))
-        if isinstance(backend, FakeDaqBackend):  # the fake counter's wire from the fake controller
-            self.create_subscription(TriggerEdge, relative(TRIGGER_LINE_TOPIC), self._on_line_edge, qos(TRIGGER_LINE_TOPIC))
-        if self._twin is not None:  # the fake's true motion
-            self.create_subscription(SampleBlock, relative(TRUTH_TOPIC), self._on_truth, qos(TRUTH_TOPIC))
-        self.create_timer(p["diagnostics_period_s"], self._publish_diagnostics)
-        backend.start(self._on_block, self._on_error, self._on_edge)
-        self.get_logger().info(f"daq: {self.backend_name}, {self.sample_rate:g} S/s, blocks of {self.block_size}, "
-                               f"{'armed on ' + self.trigger_source if self.trigger_source else 'started'}")
+        self.create_timer(safe_period(p["diagnostics_period_s"]), self._publish_diagnostics)
+        if p["autostart"] and not (self.trigger_configure() == OK and self.trigger_activate() == OK):
+            error = self.life.error
+            self.destroy_node()
+            raise ParameterError(error)
+
+    # the driver's state, by the names the tests and the runner read
+    backend = property(lambda self: self.driver.backend)
+    monitor = property(lambda self: self.driver.monitor)
+    sample_rate = property(lambda self: self.driver.sample_rate)
+
+    # ------------------------------------------------------------------------------------------- lifecycle
+    def _configure(self):
+        self.driver.configure()
+        if isinstance(self.backend, FakeDaqBackend):  # the fake counter's wire from the fake controller
+            self._wires.append(self.create_subscription(TriggerEdge, relative(TRIGGER_LINE_TOPIC), self._on_line_edge,
+                                                        qos(TRIGGER_LINE_TOPIC)))
+        if self.driver.twin is not None:  # the fake's true motion
+            self._wires.append(self.create_subscription(SampleBlock, relative(TRUTH_TOPIC), self._on_truth,
+                                                        qos(TRUTH_TOPIC)))
+
+    def _cleanup(self):
+        while self._wires:
+            self.destroy_subscription(self._wires.pop())
+        self.driver.cleanup()
+
+    def on_configure(self, state): return OK if self.life.configure() else FAILURE  # noqa: E704
+    def on_activate(self, state): return OK if self.life.activate() else FAILURE  # noqa: E704
+    def on_deactivate(self, state): return OK if self.life.deactivate() else FAILURE  # noqa: E704
+    def on_cleanup(self, state): return OK if self.life.cleanup() else FAILURE  # noqa: E704
+    def on_shutdown(self, state): return OK if self.life.shutdown() else FAILURE  # noqa: E704
 
     def _on_truth(self, msg):
         try:
-            self._twin.push_block(msg.first_index, _ns(msg.header.stamp), msg.sample_rate, list(msg.data))
+            self.driver.twin.push_block(msg.first_index, _ns(msg.header.stamp), msg.sample_rate, list(msg.data))
         except ValueError as exc:
             self.get_logger().warning(f"daq: {exc}", throttle_duration_sec=5.0)
 
@@ -142,7 +131,7 @@ class DaqNode(OwnsBackend, Node):
         self.backend.add_line_edge(_ns(msg.header.stamp))
 
     def _on_event(self, msg):
-        if msg.kind == ExperimentEvent.TRIGGER:
+        if msg.kind == ExperimentEvent.TRIGGER and self.life.active:
             with self._lock:
                 matches = self.monitor.trigger(msg.experiment_id, _ns(msg.header.stamp))
             self._publish_edges(matches)
@@ -188,13 +177,15 @@ class DaqNode(OwnsBackend, Node):
 
     def _publish_diagnostics(self):
         with self._lock:
-            level, message, values, expired = self.monitor.report(time.monotonic(), self.get_clock().now().nanoseconds)
-            if isinstance(self.backend, FakeDaqBackend):
-                start = self.backend.timeline_start_ns
-                values["timeline_start_ns"] = -1 if start is None else start
+            report, expired = None, []
+            if self.monitor is not None and self.life.configured:
+                *report, expired = self.monitor.report(time.monotonic(), self.get_clock().now().nanoseconds)
+                if isinstance(self.backend, FakeDaqBackend):
+                    start = self.backend.timeline_start_ns
+                    report[2]["timeline_start_ns"] = -1 if start is None else start
         for eid in expired:
             self.get_logger().warning(f"daq: experiment {eid}: no trigger edge within +-0.5 s of its TRIGGER")
-        self._diagnostics.publish(level, message, values)
+        self._diagnostics.publish(*self.life.diagnostics(report))
 
 
 def main(args=None) -> int:

@@ -22,35 +22,37 @@ Interfaces:
         :class:`~hexapod_ros.app.loadcell_monitor.LoadcellMonitor` says. Keys: serial, calibration_file, tared,
         bias_v, blocks, samples, saturated_samples (total), saturated_gauges and over_range_axes (last period),
         raw_gaps, last_first_index, last_tare, platform_at_rest, platform_state, error_cause (``saturation``,
-        ``stale`` or '').
+        ``stale`` or ''), lifecycle.
+
+A lifecycle node (``autostart``: configured and activated at start; :mod:`hexapod_ros.app.loadcell_driver`):
+configure reads the calibration, only an active node publishes wrenches and takes a tare.
 """
 from __future__ import annotations
 
 import sys
-import threading
 import time
 
 import numpy as np
 from geometry_msgs.msg import WrenchStamped
 from hexapod_msgs.msg import SampleBlock
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.node import Node
+from rclpy.lifecycle import Node, TransitionCallbackReturn
 from std_srvs.srv import Trigger
 
-from hexapod_ros.app.loadcell_monitor import LoadcellMonitor
-from hexapod_ros.app.tare_guard import TareGuard, TareRefused
+from hexapod_ros.app.driver_lifecycle import DriverLifecycle, safe_period
+from hexapod_ros.app.loadcell_driver import LoadcellDriver
 from hexapod_ros.contract import (DIAGNOSTICS_TOPIC, GAUGE_CHANNELS, GAUGE_UNITS, RAW_TOPIC, SATURATION_CHANNELS,
                                   SATURATION_TOPIC, SATURATION_UNITS, SETPOINT_CHANNELS, SETPOINT_TOPIC,
                                   SETPOINT_UNITS, WRENCH_CHANNELS, WRENCH_FRAME, WRENCH_TOPIC, WRENCH_UNITS, relative)
-from hexapod_ros.core.block_mean import BlockMean
-from hexapod_ros.io.ati_cal import load_loadcell_config
-from hexapod_ros.io.config import ConfigError
 from hexapod_ros.nodes.common import (Diagnostics, ParameterError, SampleBlockError, declare_parameters,
                                       make_sample_block, parse_sample_block, qos, run_node, stamp_at)
 
 __all__ = ["LoadcellNode", "main", "PARAMETERS", "WRENCH_TOPIC", "SATURATION_TOPIC"]
 
+OK, FAILURE = TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILURE
+
 PARAMETERS = {
+    "autostart": (True, "configure and activate at start; false: wait unconfigured for `ros2 lifecycle set`"),
     "config_file": ("", "loadcell YAML ('' = config/loadcell.yaml): calibration file, tool transform, sign, "
                         "saturation margin, viewer decimation, tare options"),
     "diagnostics_period_s": (1.0, f"period of {DIAGNOSTICS_TOPIC}, s (more than 0, at most 3600)"),
@@ -64,34 +66,14 @@ def _ns(stamp) -> int:
 class LoadcellNode(Node):
     def __init__(self, **kwargs):
         super().__init__("loadcell", **kwargs)
-        try:
-            self._setup()
-        except (ParameterError, ValueError, OSError) as exc:
-            self.get_logger().error(str(exc))
-            self.destroy_node()
-            raise ParameterError(str(exc)) if not isinstance(exc, ParameterError) else exc
-
-    def _setup(self):
-        p = declare_parameters(self, PARAMETERS)
-        if not 0 < p["diagnostics_period_s"] <= 3600.0:
-            raise ParameterError(f"parameter 'diagnostics_period_s': expected more than 0 and at most 3600 s, "
-                                 f"got {p['diagnostics_period_s']}")
-        try:
-            self.config = cfg = load_loadcell_config(p["config_file"] or None)
-        except (ConfigError, ValueError) as exc:
-            raise ParameterError(f"parameter 'config_file': {exc}") from None
-        self.calibration = cfg.calibration
-        self._lock = threading.Lock()
-        self._tared = False
-        self._last_tare = ""
-        self.monitor = LoadcellMonitor()
-        self.guard = TareGuard(cfg.tare_window_s, cfg.tare_settle_s, cfg.home_tolerance)
-        self._viewer_mean = BlockMean(cfg.viewer_decimation)
-
+        p = self.p = declare_parameters(self, PARAMETERS)
+        self.driver, log = LoadcellDriver(p), self.get_logger()
+        self.life = DriverLifecycle("loadcell", {"configure": self._configure, "cleanup": self.driver.cleanup},
+                                    error=log.error, warn=log.warning)
         self._wrench_pub = self.create_publisher(SampleBlock, relative(WRENCH_TOPIC), qos(WRENCH_TOPIC))
         self._sat_pub = self.create_publisher(SampleBlock, relative(SATURATION_TOPIC), qos(SATURATION_TOPIC))
         self._viewer_pub = self.create_publisher(WrenchStamped, "~/wrench_viewer", 10)
-        self._diagnostics = Diagnostics(self, "loadcell", cfg.cal_file.serial)
+        self._diagnostics = Diagnostics(self, "loadcell", "")
         # the raw stream and the tare service in separate groups: a tare never waits behind a burst of blocks
         self._raw_sub = self.create_subscription(SampleBlock, relative(RAW_TOPIC), self._on_raw, qos(RAW_TOPIC),
                                                  callback_group=MutuallyExclusiveCallbackGroup())
@@ -99,18 +81,32 @@ class LoadcellNode(Node):
                                                       qos(SETPOINT_TOPIC))
         self._tare_srv = self.create_service(Trigger, "~/tare", self._on_tare,
                                              callback_group=MutuallyExclusiveCallbackGroup())
-        self.create_timer(p["diagnostics_period_s"], self._publish_diagnostics)
-        tool = [float(v) for v in cfg.calibration.tool_transform]
-        self.get_logger().info(f"loadcell: {cfg.cal_file.serial} ({cfg.cal_file.body_style}) from "
-                               f"{cfg.cal_file.path}, tool transform {tool}")
+        self.create_timer(safe_period(p["diagnostics_period_s"]), self._publish_diagnostics)
+        if p["autostart"] and not (self.trigger_configure() == OK and self.trigger_activate() == OK):
+            error = self.life.error
+            self.destroy_node()
+            raise ParameterError(error)
 
-    # the rest detector's state, by the names the tests set and read
-    _away_until_ns = property(lambda self: self.guard.rest.away_until_ns,
-                              lambda self, v: setattr(self.guard.rest, "away_until_ns", v))
-    _last_pose_home = property(lambda self: self.guard.rest.last_pose_home)
+    def _configure(self):
+        self.driver.configure()
+        self.get_logger().info(self.driver.ready_text())
+
+    def on_configure(self, state): return OK if self.life.configure() else FAILURE  # noqa: E704
+    def on_activate(self, state): return OK if self.life.activate() else FAILURE  # noqa: E704
+    def on_deactivate(self, state): return OK if self.life.deactivate() else FAILURE  # noqa: E704
+    def on_cleanup(self, state): return OK if self.life.cleanup() else FAILURE  # noqa: E704
+    def on_shutdown(self, state): return OK if self.life.shutdown() else FAILURE  # noqa: E704
+
+    # the driver's state, by the names the tests set and read
+    calibration = property(lambda self: self.driver.calibration)
+    _away_until_ns = property(lambda self: self.driver.guard.rest.away_until_ns,
+                              lambda self, v: setattr(self.driver.guard.rest, "away_until_ns", v))
+    _last_pose_home = property(lambda self: self.driver.guard.rest.last_pose_home)
 
     # ----------------------------------------------------------------------------------------------- raw in
     def _on_raw(self, msg):
+        if not self.life.active:
+            return
         try:
             V = parse_sample_block(msg, GAUGE_CHANNELS, GAUGE_UNITS)
         except SampleBlockError as exc:
@@ -118,13 +114,13 @@ class LoadcellNode(Node):
             return
         if V.shape[0] == 0:
             return
-        rate = float(msg.sample_rate)
-        t0 = _ns(msg.header.stamp)
-        with self._lock:
-            cal = self.calibration
+        rate, t0, d = float(msg.sample_rate), _ns(msg.header.stamp), self.driver
+        with d.lock:
+            if (cal := d.calibration) is None:  # cleaned up meanwhile
+                return
             sat = cal.saturated(V)
-            n_sat = self.monitor.push(msg.first_index, sat, cal.over_range(V), time.monotonic())
-            self.guard.push_raw(t0, rate, V)
+            n_sat = d.monitor.push(msg.first_index, sat, cal.over_range(V), time.monotonic())
+            d.guard.push_raw(t0, rate, V)
         if n_sat:
             self.get_logger().warning(f"loadcell: gauge(s) {[GAUGE_CHANNELS[j] for j in np.flatnonzero(sat.any(0))]}"
                                       f" saturated in {n_sat} sample(s) of the block at {msg.first_index}",
@@ -135,7 +131,7 @@ class LoadcellNode(Node):
         self._sat_pub.publish(make_sample_block(msg.header.stamp, WRENCH_FRAME, rate, SATURATION_CHANNELS,
                                                 SATURATION_UNITS, msg.first_index,
                                                 sat.any(axis=1, keepdims=True).astype(np.float64)))
-        for mid_ns, m in self._viewer_mean.push(W, t0, rate):
+        for mid_ns, m in d.viewer_mean.push(W, t0, rate):
             out = WrenchStamped()
             out.header.stamp = stamp_at(mid_ns)
             out.header.frame_id = WRENCH_FRAME
@@ -149,14 +145,15 @@ class LoadcellNode(Node):
         except SampleBlockError as exc:
             self.get_logger().warning(f"loadcell: ignored a {SETPOINT_TOPIC} block: {exc}", throttle_duration_sec=5.0)
             return
-        with self._lock:
-            self.guard.push_setpoint(_ns(msg.header.stamp), float(msg.sample_rate), P)
+        with self.driver.lock:
+            if self.driver.guard is not None:
+                self.driver.guard.push_setpoint(_ns(msg.header.stamp), float(msg.sample_rate), P)
 
     def platform_state(self, now_ns: int | None = None) -> tuple[bool, str]:
         """(at rest at home, why not) from the setpoint stream, now on the node clock."""
         now = self.get_clock().now().nanoseconds if now_ns is None else now_ns
-        with self._lock:
-            return self.guard.rest.state(now)
+        with self.driver.lock:
+            return self.driver.guard.rest.state(now)
 
     # ------------------------------------------------------------------------------------------------ tare
     def _on_tare(self, request, response):
@@ -164,41 +161,22 @@ class LoadcellNode(Node):
         return response
 
     def tare(self) -> tuple[bool, str]:
-        """Take the tare now if allowed; (accepted, message)."""
-        now = self.get_clock().now().nanoseconds
-        with self._lock:
-            snapshot = self.guard.snapshot()
-            fresh = self.monitor.fresh(time.monotonic())
-        try:
-            win = self.guard.decide(snapshot, now, fresh, self.calibration.saturated)
-        except TareRefused as exc:
-            self.get_logger().warning(f"loadcell: tare refused: {exc}")
-            return False, f"tare refused: {exc}"
-        n = win.volts.shape[0]
-        with self._lock:
-            self.calibration = self.calibration.tared(win.volts)
-            bias = self.calibration.bias
-            self._tared = True
-            self._last_tare = f"{n} samples ending at {win.t_end_ns * 1e-9:.3f} s"
-        msg = f"tared: bias {[round(float(b), 6) for b in bias]} V, the mean of {n} samples ({n / win.rate:.3f} s)"
-        self.get_logger().info(f"loadcell: {msg}")
-        return True, msg
+        """Take the tare now if allowed (only while active); (accepted, message)."""
+        ok, msg = self.driver.tare(self.get_clock().now().nanoseconds, time.monotonic()) if self.life.active \
+            else (False, self.life.refusal("tare"))
+        if ok:
+            self.get_logger().info(f"loadcell: {msg}")
+        else:
+            self.get_logger().warning(f"loadcell: {msg}")
+        return ok, msg
 
     # ----------------------------------------------------------------------------------------- diagnostics
     def _publish_diagnostics(self):
+        if not self.life.configured:
+            return self._diagnostics.publish(*self.life.diagnostics())
         at_rest, why = self.platform_state()
-        with self._lock:
-            mon, gaps = self.monitor, self.monitor.gaps
-            level, message, cause, sat, over = mon.report(time.monotonic(), self._tared)
-            values = {"serial": self.config.cal_file.serial, "calibration_file": self.config.cal_file.path,
-                      "tared": self._tared, "bias_v": [float(b) for b in self.calibration.bias],
-                      "blocks": gaps.blocks, "samples": gaps.samples,
-                      "saturated_samples": mon.saturated_samples, "saturated_gauges": sat,
-                      "over_range_axes": over, "raw_gaps": gaps.gaps,
-                      "last_first_index": -1 if gaps.last_first is None else gaps.last_first,
-                      "last_tare": self._last_tare, "platform_at_rest": at_rest, "platform_state": why or "at rest",
-                      "error_cause": cause}
-        self._diagnostics.publish(level, message, values)
+        level, message, values = self.life.diagnostics(self.driver.diagnostics(time.monotonic(), at_rest, why))
+        self._diagnostics.publish(level, message, values, hardware_id=values["serial"])
 
 
 def main(args=None) -> int:
