@@ -118,7 +118,7 @@ class TopicQos:
     transient_local: bool = False
 
 
-#: latched: the last value waits for late joiners (setup, planned trajectory, trigger edges)
+#: latched: the last value waits for late joiners (setup, robot description)
 LATCHED = TopicQos(1, transient_local=True)
 #: a data stream that must not drop blocks
 STREAM = TopicQos(1000)
@@ -136,7 +136,9 @@ QOS = {
     MEASURED_POSE_TOPIC: STREAM,
     IMU_TOPIC: TopicQos(5000),
     RAW_TOPIC: STREAM,
-    ACTUATOR_TRAJECTORY_TOPIC: LATCHED,
+    # volatile (a bridge that starts later never gets an old plan), deep enough for every chunk of the longest
+    # trajectory (app/trajectory_chunks.py: MAX_CHUNKS): the planner sends a plan as ~1 MB chunks in a burst
+    ACTUATOR_TRAJECTORY_TOPIC: TopicQos(256),
     FEEDBACK_TOPIC: STREAM,
     BRIDGE_STATUS_TOPIC: EVENTS,
     TRUTH_TOPIC: STREAM,

@@ -41,6 +41,8 @@ ACTUATOR_TRAJECTORY_FIELDS = {
     "lengths": "sequence<double>",
     "velocities": "sequence<double>",
     "limits_digest": "string",
+    "first_sample": "uint32",
+    "total_samples": "uint32",
 }
 
 PLAN_MOTION_REQUEST_FIELDS = {

@@ -26,7 +26,8 @@ from std_msgs.msg import String  # noqa: E402
 from hexapod_ros.io.hexapod_file import load_hexapod  # noqa: E402
 from hexapod_ros.core.kinematics import Datum, inverse_kinematics  # noqa: E402
 from hexapod_ros.core.motion import minimum_jerk  # noqa: E402
-from hexapod_ros.nodes.common import (ParameterError, latched_qos, make_sample_block, stamp_at,  # noqa: E402
+from hexapod_ros.contract import ACTUATOR_TRAJECTORY_TOPIC  # noqa: E402
+from hexapod_ros.nodes.common import (ParameterError, make_sample_block, qos, stamp_at,  # noqa: E402
                                       stream_qos)
 from hexapod_ros.nodes.planner import PlannerNode  # noqa: E402
 from helpers import wait_for  # noqa: E402
@@ -66,7 +67,7 @@ class Rig:
         self.trajectories, self.setpoints, self.reports, self.diagnostics = [], [], [], []
         self.subs = [
             c.create_subscription(ActuatorTrajectory, "/hexapod/actuator_trajectory", self.trajectories.append,
-                                  latched_qos()),
+                                  qos(ACTUATOR_TRAJECTORY_TOPIC)),
             c.create_subscription(SampleBlock, "/hexapod/setpoint", self.setpoints.append, stream_qos(1000)),
             c.create_subscription(String, "/planner/report", lambda m: self.reports.append(json.loads(m.data)),
                                   stream_qos(100)),

@@ -164,7 +164,7 @@ def spawn_fake_nodes(setup_file, fake_delay: float, noise_v: float, log_path, tr
                      namespace: str = "/") -> list:
     """Start the fake hardware's nodes (:func:`fake_node_parameters`), one process each, as an operator would with
     ``ros2 run``; their output goes to ``log_path``. Returns the processes (stop them with :func:`stop_processes`).
-    The planner's sample 0 is due 5 s after acceptance: a 202 s trajectory is a 19 MB message between processes,
+    The planner's sample 0 is due 5 s after acceptance: a 202 s trajectory is 19 MB (21 chunks) between processes,
     which the bridge checks again and pre-loads before its release (with 2 s, one release of a fresh-clone run came
     38 ms late)."""
     with socket.socket() as probe:  # a free loopback port for the fake controller

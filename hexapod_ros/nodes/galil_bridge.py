@@ -33,10 +33,10 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Header, String
 from std_srvs.srv import Trigger
 
-from hexapod_ros.app.bridge import Request
 from hexapod_ros.app.bridge.driver import PARAMETERS, BridgeDriver
 from hexapod_ros.app.bridge.executor import BridgeExecutor
 from hexapod_ros.app.driver_lifecycle import DriverLifecycle, safe_period
+from hexapod_ros.app.trajectory_chunks import Chunk
 from hexapod_ros.contract import (ACTUATOR_CHANNELS, ACTUATOR_TRAJECTORY_TOPIC, ACTUATOR_UNITS, BRIDGE_STATUS_TOPIC,
                                   EVENT_TOPIC, FEEDBACK_TOPIC, JOINT_STATES_TOPIC, MEASURED_POSE_TOPIC,
                                   PLANNER_HEARTBEAT_TOPIC, SETPOINT_CHANNELS, SETPOINT_FRAME, SETPOINT_UNITS,
@@ -163,9 +163,13 @@ class GalilBridgeNode(Node):
             self._publish_status({"trajectory_id": msg.trajectory_id, "event": "refused", "message": why,
                                   "kind": "lifecycle"})
             return self.get_logger().warning(f"{msg.trajectory_id}: {why}")
-        ex.submit(Request(msg.trajectory_id, list(msg.actuators), msg.lengths, float(msg.sample_rate),
-                          _ns(msg.header.stamp), msg.limits_digest, msg.velocities, msg.header.frame_id,
-                          self._now_ns()))
+        req, refused = self.driver.receive(Chunk(  # chunked delivery: app/trajectory_chunks.py
+            msg.trajectory_id, float(msg.sample_rate), _ns(msg.header.stamp), tuple(msg.actuators), msg.limits_digest,
+            msg.header.frame_id, msg.first_sample, msg.total_samples, msg.lengths, msg.velocities), self._now_ns())
+        for tid, why in refused:
+            self._publish_status({"trajectory_id": tid, "event": "refused", "message": why, "kind": "field"})
+        if req is not None:
+            ex.submit(req)
 
     def _service(self, name, request, response):
         if not self.life.configured or (name == "home" and not self.life.active):  # homing moves the axes

@@ -26,6 +26,7 @@ from std_msgs.msg import Header, String
 
 from hexapod_ros.app.plan_requests import MODE_NAMES, PlanRequests
 from hexapod_ros.app.planning import MAX_SAMPLE_RATE_HZ, TRAJECTORY, PlannerConfigError, configure_planner
+from hexapod_ros.app.trajectory_chunks import chunk_spans
 from hexapod_ros.contract import (ACTUATOR_CHANNELS, ACTUATOR_TRAJECTORY_TOPIC, BRIDGE_STATUS_TOPIC,
                                   DIAGNOSTICS_TOPIC, FEEDBACK_TOPIC, PLANNER_HEARTBEAT_PERIOD_S,
                                   PLANNER_HEARTBEAT_TOPIC, SETPOINT_CHANNELS, SETPOINT_FRAME, SETPOINT_TOPIC,
@@ -159,13 +160,17 @@ class PlannerNode(Node):
     def _execute(self, outcome) -> None:
         """Publish an executed plan: the ActuatorTrajectory now, the setpoint blocks now or when due."""
         plan, rate = outcome.plan, outcome.out["sample_rate"]
-        traj = ActuatorTrajectory(trajectory_id=plan.trajectory_id, sample_rate=rate,
-                                  actuators=list(ACTUATOR_CHANNELS), limits_digest=plan.report.limits_digest)
-        traj.header.stamp, traj.header.frame_id = stamp_at(outcome.t0_ns), SETPOINT_FRAME
-        traj.lengths, traj.velocities = as_float64_array(plan.lengths), as_float64_array(plan.velocities)
+        n = plan.lengths.shape[0]
+        for a, k in chunk_spans(n, rate):  # about 1 MB a message (app/trajectory_chunks.py)
+            traj = ActuatorTrajectory(trajectory_id=plan.trajectory_id, sample_rate=rate, first_sample=a,
+                                      total_samples=n, actuators=list(ACTUATOR_CHANNELS),
+                                      limits_digest=plan.report.limits_digest)
+            traj.header.stamp, traj.header.frame_id = stamp_at(outcome.t0_ns), SETPOINT_FRAME
+            traj.lengths = as_float64_array(plan.lengths[a:a + k])
+            traj.velocities = as_float64_array(plan.velocities[a:a + k])
+            self._traj_pub.publish(traj)
         blocks = [(b.due_ns, make_sample_block(stamp_at(b.due_ns), SETPOINT_FRAME, rate, SETPOINT_CHANNELS,
                                                SETPOINT_UNITS, b.first_index, b.poses)) for b in outcome.blocks]
-        self._traj_pub.publish(traj)
         if self.pace_setpoints:
             self.requests.slot.queue(blocks)
         else:

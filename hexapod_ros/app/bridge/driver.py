@@ -12,8 +12,10 @@ from __future__ import annotations
 import sys
 from typing import Callable
 
+from hexapod_ros.app.bridge import Request
 from hexapod_ros.app.bridge.executor import BridgeExecutor, validate_parameters
 from hexapod_ros.app.driver_lifecycle import DriverError
+from hexapod_ros.app.trajectory_chunks import Chunk, TrajectoryAssembler
 from hexapod_ros.contract import MEASURED_POSE_TOPIC, PLANNER_HEARTBEAT_TOPIC, TRIGGER_EDGE_TOPIC
 from hexapod_ros.hardware.galil import QUEUE_AHEAD_S
 from hexapod_ros.hardware.galil_protection import HEARTBEAT_TIMEOUT_S
@@ -69,6 +71,16 @@ class BridgeDriver:
         self.ex: BridgeExecutor | None = None
         self._switch_interval: float | None = None
         self._why = ""  # the reason of the stop under way (its status says it)
+        self.chunks: TrajectoryAssembler | None = None  # while configured
+
+    def receive(self, chunk: Chunk, received_ns: int) -> tuple[Request | None, list]:
+        """A trajectory message (one chunk, or a whole trajectory): the whole :class:`Request` once its last chunk
+        came (else None), and the ``(trajectory_id, reason)`` of the trajectories it makes the bridge refuse."""
+        whole, refused = self.chunks.add(chunk)
+        if whole is None:
+            return None, refused
+        return Request(whole.trajectory_id, list(whole.actuators), whole.lengths, whole.sample_rate, whole.stamp_ns,
+                       whole.limits_digest, whole.velocities, whole.frame_id, int(received_ns)), refused
 
     def hooks(self) -> dict:
         return {"configure": self.configure, "activate": self.activate, "deactivate": self.deactivate,
@@ -76,6 +88,7 @@ class BridgeDriver:
 
     def configure(self) -> None:
         validate_parameters(self.p)
+        self.chunks = TrajectoryAssembler(int(self.p["max_duration_s"] * self.p["max_sample_rate_hz"]) + 1)
         # The streaming thread must get the interpreter within a fraction of a 2 ms segment (restored at cleanup).
         self._switch_interval = sys.getswitchinterval()
         sys.setswitchinterval(min(self._switch_interval, self.p["thread_switch_interval_s"]))
