@@ -72,7 +72,7 @@ def test_a_bag_with_the_graphs_names_reads_as_the_contracts(tmp_path):
 def _run(design: Path, bag: Path, ns: str, experiment: int, env: dict) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-c", "import sys; from hexapod_ros.cli.run import main; "
                              "sys.exit(main(sys.argv[1:]))", str(design), "--bag", str(bag), "--fake",
-                             "--namespace", ns, "--experiments", str(experiment)],
+                             "--fake-in-process", "--namespace", ns, "--experiments", str(experiment)],
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
@@ -86,8 +86,9 @@ def test_hexapod_run_refuses_a_bad_namespace(tmp_path, capsys):
 
 @pytest.mark.realtime
 def test_two_fake_rigs_in_two_namespaces_share_a_domain(tmp_path, ros_domain):
-    """Two hexapod-run --fake, /rig_a running experiment 0 and /rig_b experiment 1 of one design at the same time on
-    one domain: each bag holds its own experiment only, with the contract's names, no gap and no repeated block
+    """Two hexapod-run --fake --fake-in-process (each rig's nodes in one process: two rigs of six processes each
+    starve one another on 2 cores), /rig_a running experiment 0 and /rig_b experiment 1 of one design at the same
+    time on one domain: each bag holds its own experiment only, with the contract's names, no gap and no repeated block
     (a cross-talk would double the setpoint stream or mix the events), its namespace in metadata.yaml, and gives
     the dry cylinder's mass."""
     design = surge_design(tmp_path / "design", resolution=0.2, periods=3, realizations=2)[0]
