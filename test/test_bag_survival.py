@@ -191,7 +191,8 @@ def test_a_recorder_killed_with_sigkill_leaves_a_bag_readable_to_its_last_chunk(
             proc.wait()
         pub.close()
     meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-    assert meta["custom_data"] == {"hexapod_ros_state": "recording"}          # it never closed
+    assert meta["custom_data"] == {"hexapod_ros_state": "recording",          # it never closed
+                                   "hexapod_ros_namespace": "/"}             # the recorder's, as it heard the topics
     assert [t["topic_metadata"]["name"] for t in meta["topics_with_message_count"]] == [WRENCH_TOPIC]
     rec = read_bag(bag, require=(WRENCH_TOPIC,))
     assert [x for x in rec.warnings if "no footer or summary" in x], rec.warnings

@@ -11,6 +11,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import rclpy  # noqa: E402
 from rclpy.executors import MultiThreadedExecutor  # noqa: E402
+from rclpy.lifecycle import TransitionCallbackReturn  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
 from hexapod_ros.io.config import config_dir  # noqa: E402
@@ -123,11 +124,18 @@ def test_a_daq_overrun_is_visible_in_the_bag(tmp_path, ros_domain):
             ex.add_node(n)
         th = threading.Thread(target=ex.spin, daemon=True)
         th.start()
-        assert wait_for(lambda: recorder.get_subscriptions_info_by_topic("/loadcell/raw") is not None, 5.0)
-        time.sleep(2.0)  # the recorder and the load cell subscribe before the DAQ starts
-        daq = DaqNode(backend=fake, context=ctx, parameter_overrides=P(sample_rate=2000.0, block_size=100))
+        # the DAQ configured (its publisher up) but not streaming until the recorder has subscribed to the raw
+        # stream it discovers by that publisher: a stream started in the constructor lost its first blocks
+        daq = DaqNode(backend=fake, context=ctx, parameter_overrides=P(sample_rate=2000.0, block_size=100,
+                                                                       autostart=False))
         nodes.append(daq)
         ex.add_node(daq)
+        assert daq.trigger_configure() == TransitionCallbackReturn.SUCCESS
+        def subscribed(topic, who):
+            return any(i.node_name == who for i in recorder.get_subscriptions_info_by_topic(topic))
+        assert wait_for(lambda: subscribed("/loadcell/raw", "recorder") and subscribed("/loadcell/raw", "loadcell")
+                        and subscribed("/loadcell/wrench", "recorder"), 20.0)
+        assert daq.trigger_activate() == TransitionCallbackReturn.SUCCESS
         assert wait_for(lambda: fake.blocks_emitted >= 60, 20.0)
         fake.stop()
         sent = fake.blocks_emitted
