@@ -54,6 +54,10 @@ class DriverLifecycle:
         self.error = ""  # why the last transition failed ('' after a success)
         self._lock = threading.RLock()
 
+    def mute(self, sink: Callable[[str], None]) -> None:
+        """Send every line to ``sink`` from now on (a node being destroyed: not through its rosout publisher)."""
+        self._error = self._warn = self._info = sink
+
     def log(self, level: str, text: str) -> None:
         """``log(level, text)`` for the driver's own code: ``error``, ``warn`` or anything else (info)."""
         if level == "error":

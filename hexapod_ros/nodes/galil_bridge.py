@@ -69,7 +69,7 @@ class GalilBridgeNode(Node):
         if rt:
             self.get_logger().warning(f"not real-time: {rt}")
         self.hexapod = self.fake = self.client = self.bridge = None
-        self._fb_index, self._wires, log = 0, [], self.get_logger()
+        self._fb_index, self._wires, self._closing, log = 0, [], False, self.get_logger()
         self.driver = d = BridgeDriver(p, self._executor, lambda level, text: self.life.log(level, text))
         self.life = DriverLifecycle("galil_bridge", {"configure": self._configure, "activate": d.activate,
                                                      "deactivate": d.deactivate, "cleanup": self._cleanup},
@@ -125,7 +125,7 @@ class GalilBridgeNode(Node):
         self.get_logger().info(ex.ready_text())
 
     def _cleanup(self):
-        for e in self._wires:
+        for e in [] if self._closing else self._wires:  # destroy_node destroys them with the node
             (self.destroy_timer if isinstance(e, Timer) else self.destroy_publisher)(e)
         self._wires = []
         self.driver.cleanup()
@@ -142,6 +142,8 @@ class GalilBridgeNode(Node):
         return self.get_clock().now().nanoseconds
 
     def _publish_status(self, doc: dict) -> None:
+        if self._closing:  # the node is being destroyed: no status goes out on its way down
+            return
         self._status_pub.publish(String(data=json.dumps(self.driver.annotate(doc))))
 
     def _publish_pose(self, b) -> None:
@@ -190,7 +192,9 @@ class GalilBridgeNode(Node):
                                         position=[float(v) for v in L]))
 
     def destroy_node(self):
-        if hasattr(self, "life"):
+        if hasattr(self, "life"):  # stop and release the controller; the lines to stderr, nothing published
+            self._closing = True
+            self.life.mute(lambda text: print(f"galil_bridge: {text}", file=sys.stderr, flush=True))
             self.life.shutdown()
         return super().destroy_node()
 
