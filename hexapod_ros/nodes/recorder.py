@@ -112,8 +112,7 @@ class RecorderNode(Node):
         if s.state != "recording":
             return
         pending = s.pending()
-        if not pending:
-            self._discovery_timer.cancel()
+        if not pending:  # not cancelled here: another executor thread may hold it ready ("timer is canceled")
             return
         graph = dict(self.get_topic_names_and_types())
         names = {t: self.resolve_topic_name(relative(t)) for t in pending}  # in this node's namespace
