@@ -12,6 +12,7 @@ import pytest  # noqa: E402
 import rclpy  # noqa: E402
 from hexapod_msgs.msg import ActuatorTrajectory, SampleBlock  # noqa: E402
 from hexapod_msgs.srv import PlanMotion  # noqa: E402
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup  # noqa: E402
 from rclpy.executors import MultiThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
@@ -20,7 +21,8 @@ from std_srvs.srv import Trigger  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 
 from hexapod_ros.core.kinematics import Datum, inverse_kinematics  # noqa: E402
-from hexapod_ros.nodes.common import latched_qos, stamp_at, stream_qos  # noqa: E402
+from hexapod_ros.contract import ACTUATOR_TRAJECTORY_TOPIC  # noqa: E402
+from hexapod_ros.nodes.common import latched_qos, qos, stamp_at, stream_qos  # noqa: E402
 from hexapod_ros.nodes.galil_bridge import GalilBridgeNode  # noqa: E402
 from hexapod_ros.nodes.planner import PlannerNode  # noqa: E402
 from helpers import wait_for  # noqa: E402
@@ -135,6 +137,33 @@ def test_a_planned_move_is_streamed_triggered_and_reached(rig):
     # the truth stream is continuous at the servo rate
     idx = [(m.first_index, len(m.data) // 6) for m in rig.truth]
     assert all(a[0] + a[1] == b[0] for a, b in zip(idx, idx[1:]))
+
+
+def test_a_plan_in_forty_chunks_is_joined_in_order_and_runs(rig):
+    """A 2 s plan in 40 chunks of 50 samples, published as fast as they go: the bridge takes them in order (one
+    at a time; on a reentrant group two executor threads joined them out of order and refused the plan)."""
+    from hexapod_ros.app.trajectory_chunks import chunk_spans
+    home = inverse_kinematics(Datum.of(rig.bridge.hexapod), np.zeros((1, 6)))[0]
+    n = 2000
+    L, V = np.repeat(home[None], n, axis=0).ravel(), np.zeros(n * 6)
+    pub = rig.client.create_publisher(ActuatorTrajectory, "/hexapod/actuator_trajectory",
+                                      qos(ACTUATOR_TRAJECTORY_TOPIC))
+    assert wait_for(lambda: pub.get_subscription_count() > 0, 10.0)
+    stamp = stamp_at(rig.client.get_clock().now().nanoseconds, 1.0)
+    spans = chunk_spans(n, 1000.0, chunk_s=0.05)
+    assert len(spans) == 40
+    for a, k in spans:
+        m = ActuatorTrajectory(trajectory_id="chunked", sample_rate=1000.0, actuators=[f"a{i}" for i in range(1, 7)],
+                               limits_digest=rig.bridge.hexapod.digest(), first_sample=a, total_samples=n,
+                               lengths=list(L[6 * a:6 * (a + k)]), velocities=list(V[6 * a:6 * (a + k)]))
+        m.header.stamp, m.header.frame_id = stamp, "base"
+        pub.publish(m)
+    assert wait_for(lambda: {"done", "refused", "aborted"} & set(rig.events("chunked")), 20.0), rig.status
+    assert rig.events("chunked") == ["triggered", "done"], rig.status
+    # the subscription alone in a mutually exclusive group: what keeps the order under the node's thread pool
+    group = rig.bridge._traj_sub.callback_group
+    assert isinstance(group, MutuallyExclusiveCallbackGroup)
+    assert [e for e in rig.bridge.subscriptions if e.callback_group is group] == [rig.bridge._traj_sub]
 
 
 def test_a_trajectory_beyond_the_limits_published_straight_to_the_bridge_is_refused(rig):

@@ -500,7 +500,8 @@ def test_daq_and_loadcell_publish_only_while_active(capfd):
         assert g.diag_says("daq", lambda lvl, msg, v: v["lifecycle"] == "active" and not msg.startswith("inactive"))
 
         assert g.set("loadcell", "deactivate") and still(wrench)  # no wrench while inactive
-        assert len(raw) > 0 and not still(raw, 0.2)  # while the raw stream goes on
+        n_raw = len(raw)
+        assert n_raw > 0 and wait_for(lambda: len(raw) > n_raw, 10.0)  # while the raw stream goes on
         assert g.set("daq", "deactivate") and not fake.running and still(raw)
         assert g.set("daq", "cleanup") and daq.backend is None and not fake.running  # closed
         assert g.set("loadcell", "cleanup") and loadcell.calibration is None

@@ -84,8 +84,10 @@ class GalilBridgeNode(Node):
         self._edge_pub = self.create_publisher(TriggerEdge, relative(TRIGGER_EDGE_TOPIC), qos(TRIGGER_EDGE_TOPIC))
         self.create_subscription(ExperimentEvent, relative(EVENT_TOPIC), self._on_event, qos(EVENT_TOPIC),
                                  callback_group=watch)
-        self.create_subscription(ActuatorTrajectory, relative(ACTUATOR_TRAJECTORY_TOPIC), self._on_trajectory,
-                                 qos(ACTUATOR_TRAJECTORY_TOPIC), callback_group=work)
+        # a group of its own: a plan's chunks are joined one at a time, in order (reentrant, two threads swapped them)
+        self._traj_sub = self.create_subscription(ActuatorTrajectory, relative(ACTUATOR_TRAJECTORY_TOPIC),
+                                                  self._on_trajectory, qos(ACTUATOR_TRAJECTORY_TOPIC),
+                                                  callback_group=MutuallyExclusiveCallbackGroup())
         # the planner watchdog has its own group: a busy feedback poll must not make a live planner look stale
         self.create_subscription(Header, relative(PLANNER_HEARTBEAT_TOPIC), lambda _: (ex := d.ex) and
                                  ex.planner_heartbeat(), qos(PLANNER_HEARTBEAT_TOPIC), callback_group=watch)
