@@ -502,7 +502,10 @@ def test_daq_and_loadcell_publish_only_while_active(capfd):
         assert g.set("loadcell", "deactivate") and still(wrench)  # no wrench while inactive
         n_raw = len(raw)
         assert n_raw > 0 and wait_for(lambda: len(raw) > n_raw, 10.0)  # while the raw stream goes on
-        assert g.set("daq", "deactivate") and not fake.running and still(raw)
+        assert g.set("daq", "deactivate") and not fake.running
+        off_ns = time.time_ns()
+        time.sleep(1.0)  # what was in flight arrives (late on a loaded host); nothing sampled after the deactivate
+        assert all(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec < off_ns for m in raw)
         assert g.set("daq", "cleanup") and daq.backend is None and not fake.running  # closed
         assert g.set("loadcell", "cleanup") and loadcell.calibration is None
         first = len(raw)
