@@ -22,15 +22,20 @@ class FakeTruth:
     ``first_index``, never re-based."""
 
     def __init__(self, node, fake, period_s: float = 0.05, callback_group=None):
-        if getattr(fake, "log_every", 1) != 1:
-            raise ValueError(f"FakeTruth: the fake logs every {fake.log_every} servo samples; the truth topic carries "
-                             "every servo sample (log_every 1)")
-        self.fake = fake
-        self._since = None  # the last servo sample published
+        self.attach(fake)
         self._pub = node.create_publisher(SampleBlock, relative(TRUTH_TOPIC), qos(TRUTH_TOPIC))
         node.create_timer(period_s, self.publish, callback_group=callback_group)
 
+    def attach(self, fake) -> None:
+        """Publish the truth of ``fake`` from now on (None: nothing; a lifecycle node's cleanup)."""
+        if getattr(fake, "log_every", 1) != 1:
+            raise ValueError(f"FakeTruth: the fake logs every {fake.log_every} servo samples; the truth topic carries "
+                             "every servo sample (log_every 1)")
+        self.fake, self._since = fake, None  # the last servo sample published
+
     def publish(self) -> None:
+        if self.fake is None:
+            return
         first, L = self.fake.truth_log(self._since)
         if L.shape[0] == 0:
             return
@@ -46,11 +51,18 @@ class FakeTriggerLine:
     specifies, stamped with its servo sample's CLOCK_MONOTONIC time (never when the timer ran). Fake hardware only."""
 
     def __init__(self, node, fake, bit: int = 1, period_s: float = 0.01, callback_group=None):
-        self.fake, self.bit, self._seen = fake, int(bit), 0
+        self.bit = int(bit)
+        self.attach(fake)
         self._pub = node.create_publisher(TriggerEdge, relative(TRIGGER_LINE_TOPIC), qos(TRIGGER_LINE_TOPIC))
         node.create_timer(period_s, self.publish, callback_group=callback_group)
 
+    def attach(self, fake) -> None:
+        """Carry the edges of ``fake`` from now on (None: nothing)."""
+        self.fake, self._seen = fake, 0
+
     def publish(self) -> None:
+        if self.fake is None:
+            return
         edges = self.fake.output_edges
         new, self._seen = edges[self._seen:len(edges)], len(edges)
         for bit, sample in new:

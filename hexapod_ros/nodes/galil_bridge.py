@@ -28,7 +28,6 @@ from functools import partial
 from hexapod_msgs.msg import ActuatorTrajectory, ExperimentEvent, SampleBlock, TriggerEdge
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.lifecycle import Node, TransitionCallbackReturn
-from rclpy.timer import Timer
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Header, String
 from std_srvs.srv import Trigger
@@ -115,21 +114,21 @@ class GalilBridgeNode(Node):
         self.driver.configure()
         ex, p = self.ex, self.p
         self.hexapod, self.fake, self.client, self.bridge = ex.hexapod, ex.fake, ex.client, ex.bridge
-        if self.fake:  # the fake rig's wires, destroyed at cleanup
-            before = {*self.timers, *self.publishers}
-            self.truth = FakeTruth(self, self.fake, callback_group=self._group)
-            if p["trigger_output"]:
-                self.trigger_line = FakeTriggerLine(self, self.fake, p["trigger_output"], callback_group=self._group)
-            self._wires = [e for e in (*self.timers, *self.publishers) if e not in before]
+        if self.fake:  # the fake rig's wires: made once, idle while unconfigured (destroying a timer under the
+            # spinning MultiThreadedExecutor killed its spin thread: no transition answered after a cleanup)
+            if not self._wires:
+                self._wires = [FakeTruth(self, None, callback_group=self._group)] + ([FakeTriggerLine(
+                    self, None, p["trigger_output"], callback_group=self._group)] if p["trigger_output"] else [])
+            for w in self._wires:
+                w.attach(self.fake)
         # everything built so far lives as long as the configuration: out of the collector's way, so that a full
         # collection (its pause holds the interpreter) stays short while streaming
         gc.freeze()
         self.get_logger().info(ex.ready_text())
 
     def _cleanup(self):
-        for e in [] if self._closing else self._wires:  # destroy_node destroys them with the node
-            (self.destroy_timer if isinstance(e, Timer) else self.destroy_publisher)(e)
-        self._wires = []
+        for w in self._wires:
+            w.attach(None)
         self.driver.cleanup()
 
     # the lifecycle's callbacks: the transitions of self.life (True: SUCCESS, False: FAILURE)
