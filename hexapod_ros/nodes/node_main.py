@@ -86,8 +86,11 @@ class _Interrupt:
             self._repeater.join(timeout=2 * self.REPEAT_S)
         if self._unraisable is not None:
             if self.interrupted:
-                gc.collect()  # what the interrupt left half-built goes now, while the hook above still filters it
-            sys.unraisablehook, self._unraisable = self._unraisable, None
+                # what the interrupt left half-built goes now, while the hook above still filters it; the hook stays
+                # for what is still referenced (the interrupt's traceback holds a half-built executor until exit)
+                gc.collect()
+            else:
+                sys.unraisablehook, self._unraisable = self._unraisable, None
         if not self._previous:
             return
         try:
