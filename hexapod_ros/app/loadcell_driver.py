@@ -12,7 +12,7 @@ from hexapod_ros.app.loadcell_monitor import LoadcellMonitor
 from hexapod_ros.app.tare_guard import TareGuard, TareRefused
 from hexapod_ros.core.block_mean import BlockMean
 from hexapod_ros.io.ati_cal import load_loadcell_config
-from hexapod_ros.io.config import ConfigError
+from hexapod_ros.io.config import ConfigError, check_ranges
 
 __all__ = ["LoadcellDriver"]
 
@@ -30,9 +30,7 @@ class LoadcellDriver:
 
     def configure(self) -> None:
         p = self.p
-        if not 0 < p["diagnostics_period_s"] <= 3600.0:
-            raise ConfigError(f"parameter 'diagnostics_period_s': expected more than 0 and at most 3600 s, "
-                              f"got {p['diagnostics_period_s']}")
+        check_ranges("parameter", p, {"diagnostics_period_s": (0, 3600.0, "s")})
         try:
             cfg = load_loadcell_config(p["config_file"] or None)
         except (ConfigError, ValueError) as exc:

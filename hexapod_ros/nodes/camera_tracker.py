@@ -23,7 +23,7 @@ from functools import partial
 from geometry_msgs.msg import PoseStamped
 from hexapod_msgs.msg import SampleBlock
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.lifecycle import Node, TransitionCallbackReturn
+from rclpy.lifecycle import Node
 from std_srvs.srv import Trigger
 
 from hexapod_ros.app.camera_driver import CameraDriver
@@ -31,12 +31,11 @@ from hexapod_ros.app.camera_session import ERROR_CHANNELS
 from hexapod_ros.app.driver_lifecycle import DriverLifecycle, safe_period
 from hexapod_ros.contract import SETPOINT_CHANNELS, SETPOINT_FRAME, SETPOINT_TOPIC, SETPOINT_UNITS, relative
 from hexapod_ros.core.tracking import matrix_to_pose, quaternion_xyzw
-from hexapod_ros.nodes.common import (Diagnostics, ParameterError, SampleBlockError, declare_parameters,
+from hexapod_ros.nodes.common import (Diagnostics, DriverLifecycleShell, SampleBlockError, declare_parameters,
                                       make_sample_block, parse_sample_block, qos, run_node, stamp_at, stream_qos)
 
 __all__ = ["CameraTrackerNode", "main"]
 
-OK, FAILURE = TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILURE
 
 PARAMETERS = {
     "autostart": (True, "configure and activate at start; false: wait unconfigured for `ros2 lifecycle set`"),
@@ -69,7 +68,7 @@ def _answer(node, name, request, response):
     return response
 
 
-class CameraTrackerNode(Node):
+class CameraTrackerNode(DriverLifecycleShell, Node):
     def __init__(self, **kwargs):
         super().__init__("camera_tracker", **kwargs)
         p = self.p = declare_parameters(self, PARAMETERS)
@@ -86,10 +85,7 @@ class CameraTrackerNode(Node):
         self.create_timer(safe_period(p["diagnostics_period_s"]), self._publish_diagnostics, callback_group=other)
         for name in ("take_sample", "compute", "save"):
             self.create_service(Trigger, f"~/{name}", partial(_answer, self, name), callback_group=other)
-        if p["autostart"] and not (self.trigger_configure() == OK and self.trigger_activate() == OK):
-            error = self.life.error
-            self.destroy_node()
-            raise ParameterError(error)
+        self.autostart(p["autostart"])
 
     session = property(lambda self: self.driver.session)
     backend = property(lambda self: self.driver.backend)
@@ -98,12 +94,6 @@ class CameraTrackerNode(Node):
     def _configure(self):
         self.driver.configure()
         self.get_logger().info(self.driver.ready_text())
-
-    def on_configure(self, state): return OK if self.life.configure() else FAILURE  # noqa: E704
-    def on_activate(self, state): return OK if self.life.activate() else FAILURE  # noqa: E704
-    def on_deactivate(self, state): return OK if self.life.deactivate() else FAILURE  # noqa: E704
-    def on_cleanup(self, state): return OK if self.life.cleanup() else FAILURE  # noqa: E704
-    def on_shutdown(self, state): return OK if self.life.shutdown() else FAILURE  # noqa: E704
 
     def _on_setpoint(self, msg: SampleBlock):
         if (session := self.session) is None:

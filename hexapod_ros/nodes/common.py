@@ -24,6 +24,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -171,6 +172,31 @@ def diagnostic_status(name: str, hardware_id: str, level: str, message: str, val
               "STALE": DiagnosticStatus.STALE}
     return DiagnosticStatus(level=levels[level], name=name, message=message, hardware_id=hardware_id,
                             values=[KeyValue(key=str(k), value=text(v)) for k, v in values.items()])
+
+
+class DriverLifecycleShell:
+    """The rclpy lifecycle callbacks of a driver node over its ``self.life``
+    (:class:`hexapod_ros.app.driver_lifecycle.DriverLifecycle`): True is SUCCESS, False FAILURE. Put it before
+    ``rclpy.lifecycle.Node`` among the bases."""
+
+    @staticmethod
+    def _result(ok: bool) -> TransitionCallbackReturn:
+        return TransitionCallbackReturn.SUCCESS if ok else TransitionCallbackReturn.FAILURE
+
+    def on_configure(self, state): return self._result(self.life.configure())  # noqa: E704
+    def on_activate(self, state): return self._result(self.life.activate())  # noqa: E704
+    def on_deactivate(self, state): return self._result(self.life.deactivate())  # noqa: E704
+    def on_cleanup(self, state): return self._result(self.life.cleanup())  # noqa: E704
+    def on_shutdown(self, state): return self._result(self.life.shutdown())  # noqa: E704
+
+    def autostart(self, enabled: bool) -> None:
+        """With ``enabled`` (the ``autostart`` parameter): configure and activate now; a failure destroys the node
+        and raises :class:`ParameterError` with the transition's one line."""
+        ok = TransitionCallbackReturn.SUCCESS
+        if enabled and not (self.trigger_configure() == ok and self.trigger_activate() == ok):
+            error = self.life.error
+            self.destroy_node()
+            raise ParameterError(error)
 
 
 class Diagnostics:

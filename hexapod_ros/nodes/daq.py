@@ -29,7 +29,7 @@ import threading
 import time
 
 from hexapod_msgs.msg import ExperimentEvent, SampleBlock, TriggerEdge
-from rclpy.lifecycle import Node, TransitionCallbackReturn
+from rclpy.lifecycle import Node
 from std_msgs.msg import Header
 
 from hexapod_ros.app.daq_driver import DaqDriver
@@ -39,12 +39,11 @@ from hexapod_ros.contract import (DIAGNOSTICS_TOPIC, EVENT_TOPIC, GAUGE_CHANNELS
 from hexapod_ros.hardware.backend import OwnsBackend
 from hexapod_ros.hardware.daq import (DEFAULT_NI_CHANNELS, DEFAULT_NI_COUNTER, DEFAULT_NI_COUNTER_TERMINAL, DaqBackend,
                                       FakeDaqBackend)
-from hexapod_ros.nodes.common import (Diagnostics, ParameterError, declare_parameters, make_sample_block, qos,
+from hexapod_ros.nodes.common import (Diagnostics, DriverLifecycleShell, declare_parameters, make_sample_block, qos,
                                       run_node, stamp_at, stream_qos)
 
 __all__ = ["DaqNode", "main", "PARAMETERS", "RAW_TOPIC"]
 
-OK, FAILURE = TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILURE
 
 PARAMETERS = {
     "autostart": (True, "configure and activate at start; false: wait unconfigured for `ros2 lifecycle set`"),
@@ -75,7 +74,7 @@ def _ns(stamp) -> int:
     return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
-class DaqNode(OwnsBackend, Node):
+class DaqNode(OwnsBackend, DriverLifecycleShell, Node):
     def __init__(self, backend: DaqBackend | None = None, **kwargs):
         super().__init__("daq", **kwargs)
         p = self.p = declare_parameters(self, PARAMETERS)
@@ -89,10 +88,7 @@ class DaqNode(OwnsBackend, Node):
         self._edge_pub = self.create_publisher(TriggerEdge, relative(TRIGGER_EDGE_TOPIC), qos(TRIGGER_EDGE_TOPIC))
         self._event_sub = self.create_subscription(ExperimentEvent, relative(EVENT_TOPIC), self._on_event, stream_qos(1000))
         self.create_timer(safe_period(p["diagnostics_period_s"]), self._publish_diagnostics)
-        if p["autostart"] and not (self.trigger_configure() == OK and self.trigger_activate() == OK):
-            error = self.life.error
-            self.destroy_node()
-            raise ParameterError(error)
+        self.autostart(p["autostart"])
 
     # the driver's state, by the names the tests and the runner read
     backend = property(lambda self: self.driver.backend)
@@ -113,12 +109,6 @@ class DaqNode(OwnsBackend, Node):
         while self._wires:
             self.destroy_subscription(self._wires.pop())
         self.driver.cleanup()
-
-    def on_configure(self, state): return OK if self.life.configure() else FAILURE  # noqa: E704
-    def on_activate(self, state): return OK if self.life.activate() else FAILURE  # noqa: E704
-    def on_deactivate(self, state): return OK if self.life.deactivate() else FAILURE  # noqa: E704
-    def on_cleanup(self, state): return OK if self.life.cleanup() else FAILURE  # noqa: E704
-    def on_shutdown(self, state): return OK if self.life.shutdown() else FAILURE  # noqa: E704
 
     def _on_truth(self, msg):
         try:

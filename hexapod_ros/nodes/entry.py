@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import importlib
 import signal
-import sys
 from functools import partial
 
 __all__ = ["NODES", "main"]

@@ -27,7 +27,7 @@ from functools import partial
 
 from hexapod_msgs.msg import ActuatorTrajectory, ExperimentEvent, SampleBlock, TriggerEdge
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.lifecycle import Node, TransitionCallbackReturn
+from rclpy.lifecycle import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Header, String
 from std_srvs.srv import Trigger
@@ -41,7 +41,7 @@ from hexapod_ros.contract import (ACTUATOR_CHANNELS, ACTUATOR_TRAJECTORY_TOPIC, 
                                   PLANNER_HEARTBEAT_TOPIC, SETPOINT_CHANNELS, SETPOINT_FRAME, SETPOINT_UNITS,
                                   TRIGGER_EDGE_TOPIC, TRUTH_TOPIC, relative)
 from hexapod_ros.hardware.realtime import make_realtime
-from hexapod_ros.nodes.common import (Diagnostics, ParameterError, declare_parameters, make_sample_block, qos,
+from hexapod_ros.nodes.common import (Diagnostics, DriverLifecycleShell, declare_parameters, make_sample_block, qos,
                                       run_node, stamp_at)
 from hexapod_ros.nodes.fake_rig import FakeTriggerLine, FakeTruth
 
@@ -51,10 +51,9 @@ def _ns(stamp) -> int:
     return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
-OK, FAILURE = TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILURE
 
 
-class GalilBridgeNode(Node):
+class GalilBridgeNode(DriverLifecycleShell, Node):
     """The ROS shell of :class:`~hexapod_ros.app.bridge.executor.BridgeExecutor` (``self.ex``, None unless
     configured); ``hexapod``, ``fake``, ``client`` and ``bridge`` (the :class:`~hexapod_ros.app.bridge.GalilBridge`)
     are the executor's."""
@@ -98,10 +97,7 @@ class GalilBridgeNode(Node):
         self.create_timer(safe_period(1.0 / rate if rate else 0.0, 0.02), self._poll, callback_group=self._group)
         self.create_timer(safe_period(p["diagnostics_period_s"]), lambda: self._diag.publish(
             *self.life.diagnostics((ex := d.ex) and ex.diagnostics())), callback_group=self._group)
-        if p["autostart"] and not (self.trigger_configure() == OK and self.trigger_activate() == OK):
-            error = self.life.error
-            self.destroy_node()
-            raise ParameterError(error)
+        self.autostart(p["autostart"])
 
     ex = property(lambda self: self.driver.ex)
 
@@ -130,13 +126,6 @@ class GalilBridgeNode(Node):
         for w in self._wires:
             w.attach(None)
         self.driver.cleanup()
-
-    # the lifecycle's callbacks: the transitions of self.life (True: SUCCESS, False: FAILURE)
-    def on_configure(self, state): return OK if self.life.configure() else FAILURE  # noqa: E704
-    def on_activate(self, state): return OK if self.life.activate() else FAILURE  # noqa: E704
-    def on_deactivate(self, state): return OK if self.life.deactivate() else FAILURE  # noqa: E704
-    def on_cleanup(self, state): return OK if self.life.cleanup() else FAILURE  # noqa: E704
-    def on_shutdown(self, state): return OK if self.life.shutdown() else FAILURE  # noqa: E704
 
     # ------------------------------------------------------------------------------------------------ callbacks
     def _now_ns(self) -> int:

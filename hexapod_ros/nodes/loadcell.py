@@ -36,7 +36,7 @@ import numpy as np
 from geometry_msgs.msg import WrenchStamped
 from hexapod_msgs.msg import SampleBlock
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.lifecycle import Node, TransitionCallbackReturn
+from rclpy.lifecycle import Node
 from std_srvs.srv import Trigger
 
 from hexapod_ros.app.driver_lifecycle import DriverLifecycle, safe_period
@@ -44,12 +44,11 @@ from hexapod_ros.app.loadcell_driver import LoadcellDriver
 from hexapod_ros.contract import (DIAGNOSTICS_TOPIC, GAUGE_CHANNELS, GAUGE_UNITS, RAW_TOPIC, SATURATION_CHANNELS,
                                   SATURATION_TOPIC, SATURATION_UNITS, SETPOINT_CHANNELS, SETPOINT_TOPIC,
                                   SETPOINT_UNITS, WRENCH_CHANNELS, WRENCH_FRAME, WRENCH_TOPIC, WRENCH_UNITS, relative)
-from hexapod_ros.nodes.common import (Diagnostics, ParameterError, SampleBlockError, declare_parameters,
+from hexapod_ros.nodes.common import (Diagnostics, DriverLifecycleShell, SampleBlockError, declare_parameters,
                                       make_sample_block, parse_sample_block, qos, run_node, stamp_at)
 
 __all__ = ["LoadcellNode", "main", "PARAMETERS", "WRENCH_TOPIC", "SATURATION_TOPIC"]
 
-OK, FAILURE = TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILURE
 
 PARAMETERS = {
     "autostart": (True, "configure and activate at start; false: wait unconfigured for `ros2 lifecycle set`"),
@@ -63,7 +62,7 @@ def _ns(stamp) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
-class LoadcellNode(Node):
+class LoadcellNode(DriverLifecycleShell, Node):
     def __init__(self, **kwargs):
         super().__init__("loadcell", **kwargs)
         p = self.p = declare_parameters(self, PARAMETERS)
@@ -82,20 +81,11 @@ class LoadcellNode(Node):
         self._tare_srv = self.create_service(Trigger, "~/tare", self._on_tare,
                                              callback_group=MutuallyExclusiveCallbackGroup())
         self.create_timer(safe_period(p["diagnostics_period_s"]), self._publish_diagnostics)
-        if p["autostart"] and not (self.trigger_configure() == OK and self.trigger_activate() == OK):
-            error = self.life.error
-            self.destroy_node()
-            raise ParameterError(error)
+        self.autostart(p["autostart"])
 
     def _configure(self):
         self.driver.configure()
         self.get_logger().info(self.driver.ready_text())
-
-    def on_configure(self, state): return OK if self.life.configure() else FAILURE  # noqa: E704
-    def on_activate(self, state): return OK if self.life.activate() else FAILURE  # noqa: E704
-    def on_deactivate(self, state): return OK if self.life.deactivate() else FAILURE  # noqa: E704
-    def on_cleanup(self, state): return OK if self.life.cleanup() else FAILURE  # noqa: E704
-    def on_shutdown(self, state): return OK if self.life.shutdown() else FAILURE  # noqa: E704
 
     # the driver's state, by the names the tests set and read
     calibration = property(lambda self: self.driver.calibration)
