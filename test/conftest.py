@@ -190,6 +190,7 @@ SLOW: frozenset = frozenset({
 # Wall-clock sensitive tests that the source scan below (a CPU hog in the test's own code) does not find.
 REALTIME: frozenset = frozenset({
     "test/test_bridge_gate.py::test_malformed_fields_are_refused_with_one_line",      # < 0.5 s
+    "test/test_bridge_gate.py::test_the_whole_check_of_the_papers_202_s_trajectory_fits_in_the_start_delay",  # < 4 s
     "test/test_daq_timeline.py::test_truth_stopped_holds_and_no_truth_is_rest",       # 0.4 s < hold < 5 s
     "test/test_galil.py::test_stop_from_another_thread_halts_motion",                 # < 1 s
     "test/test_galil_protection.py::test_truth_log_costs_only_the_new_samples",       # a share of the full time
